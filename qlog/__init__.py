@@ -1,0 +1,36 @@
+"""qlog: quadrotor flight-log analysis and offline model fitting.
+
+The library is the product; ``qlog.cli`` is a thin adapter over it::
+
+    import qlog
+    flight = qlog.load("flight.bin", vehicle="vehicle.toml")   # any importable source
+    qlog.save(flight, "flight.qlog")
+"""
+
+from __future__ import annotations
+
+from .errors import FormatError, Issue, QlogError, SchemaError, UnknownFormatError, VehicleError
+from .flight import Battery, Flight, FlightMeta, Imu, Motors, Odometry, Reference, Source, Stream, Thrust
+
+__version__ = "0.1.0"
+
+
+def load(path, **options) -> Flight:
+    """Import any supported source (or a saved ``.qlog`` flight). See :func:`qlog.io.load`."""
+    from .io import load as _load
+
+    return _load(path, **options)
+
+
+def save(flight: Flight, path) -> None:
+    """Save a flight atomically as a ``NAME.qlog/`` directory. See :func:`qlog.io.store.save_flight`."""
+    from .io.store import save_flight
+
+    save_flight(flight, path)
+
+
+__all__ = [
+    "Battery", "Flight", "FlightMeta", "FormatError", "Imu", "Issue", "Motors", "Odometry", "QlogError",
+    "Reference", "SchemaError", "Source", "Stream", "Thrust", "UnknownFormatError", "VehicleError",
+    "__version__", "load", "save",
+]

@@ -1,0 +1,118 @@
+"""Importers: the FORMATS registry, content detection, and :func:`load`.
+
+Each format module defines::
+
+    NAME: str                        # registry key, e.g. "sdlog"
+    def detect(path: Path) -> bool   # by content (magic bytes, folder layout), never by extension alone
+    def read(path: Path, options: ImportOptions) -> Flight
+
+Adding a format is adding one module and one line to ``FORMATS``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import ModuleType
+from typing import Any, Mapping
+
+from ..errors import FormatError, QlogError, UnknownFormatError
+from ..flight import Flight
+from ..vehicle import Vehicle, load_vehicle
+
+FORMATS: dict[str, str] = {
+    "flight": "qlog.io.store",
+    "sdlog": "qlog.io.sdlog",
+}
+"""Format name -> module implementing detect/read. Checked in order; ``flight`` (a saved .qlog) first."""
+
+
+@dataclass(frozen=True)
+class ImportOptions:
+    """Options shared by importers.
+
+    vehicle : the vehicle model (gives IMU scales for raw-LSB formats)
+    gyro_scale, accel_scale : override the vehicle's [imu] scales (rad/s, m/s^2 per LSB)
+    mapping : stream name -> topic/field override (``--map imu=/topic``)
+    """
+
+    vehicle: Vehicle | None = None
+    gyro_scale: float | None = None
+    accel_scale: float | None = None
+    mapping: Mapping[str, str] = field(default_factory=dict)
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+
+def format_module(name: str) -> ModuleType:
+    """The module of a registered format (imported lazily)."""
+    return importlib.import_module(FORMATS[name])
+
+
+def detect(path: str | Path) -> str:
+    """Name of the format whose content matches ``path``.
+
+    Raises
+    ------
+    FormatError
+        The path does not exist or is empty.
+    UnknownFormatError
+        No registered format recognises it.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise FormatError(p, "no such file or directory")
+    if p.is_file() and p.stat().st_size == 0:
+        raise FormatError(p, "file is empty")
+    for name in FORMATS:
+        try:
+            mod = format_module(name)
+        except ImportError:
+            continue
+        if mod.detect(p):
+            return name
+    raise UnknownFormatError(f"{p}: not a recognised flight log (tried {', '.join(FORMATS)})")
+
+
+def sha256_of(path: str | Path) -> str:
+    """SHA-256 of a file, or of a folder's files in sorted order."""
+    p = Path(path)
+    h = hashlib.sha256()
+    files = sorted(x for x in p.rglob("*") if x.is_file()) if p.is_dir() else [p]
+    for f in files:
+        with open(f, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def load(path: str | Path, vehicle: str | Path | Vehicle | None = None, gyro_scale: float | None = None,
+         accel_scale: float | None = None, mapping: Mapping[str, str] | None = None,
+         format: str | None = None, **extra: Any) -> Flight:
+    """Import any supported source into a normalized :class:`~qlog.flight.Flight`.
+
+    Parameters
+    ----------
+    path : file or folder (SD log, saved ``.qlog`` flight, ...)
+    vehicle : vehicle.toml path or a loaded :class:`~qlog.vehicle.Vehicle`
+    gyro_scale, accel_scale : raw LSB -> rad/s and m/s^2, overriding the vehicle's [imu]
+    mapping : stream -> topic overrides
+    format : skip detection and use this registered format
+
+    Raises
+    ------
+    QlogError
+        Bad, damaged beyond recovery, or unrecognised data (one-line message).
+    """
+    p = Path(path)
+    veh = load_vehicle(vehicle) if isinstance(vehicle, (str, Path)) else vehicle
+    name = format or detect(p)
+    if name not in FORMATS:
+        raise QlogError(f"unknown format {name!r}; known: {', '.join(FORMATS)}")
+    opts = ImportOptions(vehicle=veh, gyro_scale=gyro_scale, accel_scale=accel_scale,
+                         mapping=dict(mapping or {}), extra=extra)
+    flight = format_module(name).read(p, opts)
+    if veh is not None and flight.meta.vehicle is None:
+        flight = flight.with_meta(vehicle=veh.source or None)
+    return flight

@@ -1,0 +1,59 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from qlog.flight import Flight, FlightMeta, Imu, Motors, Odometry, kind_of
+
+
+def make_imu(n=10, t0=0.0):
+    t = t0 + np.arange(n) * 0.001
+    return Imu(t, gyro_b_rad_s=np.ones((n, 3)), accel_b_m_s2=np.zeros((n, 3)))
+
+
+def test_stream_invariants():
+    with pytest.raises(ValueError, match="strictly increasing"):
+        Imu(np.array([0.0, 0.0, 1.0]), gyro_b_rad_s=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="shape"):
+        Imu(np.arange(3.0), gyro_b_rad_s=np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="non-finite"):
+        Imu(np.arange(2.0), gyro_b_rad_s=np.array([[0, 0, np.nan], [0, 0, 0]]))
+    with pytest.raises(ValueError, match="at least one"):
+        Imu(np.arange(2.0))
+    with pytest.raises(ValueError, match="widths"):
+        Motors(np.arange(2.0), rpm=np.zeros((2, 4)), command_norm=np.zeros((2, 6)))
+
+
+def test_streams_are_frozen():
+    s = make_imu()
+    with pytest.raises(ValueError):
+        s.gyro_b_rad_s[0, 0] = 5.0
+    with pytest.raises(AttributeError):
+        s.t_s = np.zeros(3)  # type: ignore[misc]
+
+
+def test_odometry_quaternion_canonical():
+    q = np.array([[-1.0, 0, 0, 0], [0.0, 0, 0, 2.0]])
+    o = Odometry(np.arange(2.0), q_wb=q)
+    np.testing.assert_allclose(o.q_wb, [[1, 0, 0, 0], [0, 0, 0, 1]])
+
+
+def test_flight_names_and_window():
+    f = Flight(FlightMeta(), {"imu": make_imu(), "imu_2": make_imu(5, 0.0005)})
+    assert f.imu is f.streams["imu"] and f.motors is None
+    w = f.window(0.002, 0.004)
+    np.testing.assert_allclose(w.imu.t_s, [0.002, 0.003])
+    assert kind_of("imu_filtered") == "imu"
+    with pytest.raises(ValueError):
+        Flight(FlightMeta(), {"motors": make_imu()})
+    assert list(f.to_frame("imu").columns) == ["t", "gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"]
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(2, 200), st.floats(0, 0.2), st.floats(0, 0.2))
+def test_window_partition_identity(n, a, b):
+    s = make_imu(n)
+    cut = a + b
+    left, right = s.window(-1, cut), s.window(cut, 1e9)
+    assert len(left) + len(right) == n
+    np.testing.assert_array_equal(np.concatenate([left.t_s, right.t_s]), s.t_s)
