@@ -1,0 +1,193 @@
+"""The ``qlog`` command line: parse, make one library call, render text or ``--json``.
+
+Exit codes: 0 success, 1 bad data (one line on stderr), 2 bad usage.
+``--json`` puts machine-readable results on stdout; human summaries go to stderr.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+import click
+
+from . import __version__
+from .errors import QlogError
+
+EXAMPLES = {
+    "import": "qlog import sample_logs/hover/flight.bin --vehicle sample_logs/hover/vehicle.toml -o hover.qlog",
+    "info": "qlog info hover.qlog      |  qlog info ../shared/data/real --json",
+    "simulate": "qlog simulate --scenario figure8 --effect linear_drag:d=0.4,0.4,0.1 --seed 1 -o out/fig8",
+    "demo": "qlog demo -o demo_out",
+}
+
+
+class _Group(click.Group):
+    """Catches QlogError in exactly one place: one line, exit 1 (traceback with --debug)."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except QlogError as e:
+            if _debug_requested(ctx):
+                raise
+            click.echo(f"qlog: error: {e}", err=True)
+            ctx.exit(1)
+        except (BrokenPipeError, KeyboardInterrupt):
+            ctx.exit(1)
+
+
+def _debug_requested(ctx: click.Context) -> bool:
+    return bool(ctx.obj and ctx.obj.get("debug")) or "--debug" in sys.argv
+
+
+def _emit(ctx: click.Context, result: Any, text: Callable[[Any], str], as_json: bool) -> None:
+    if as_json:
+        click.echo(json.dumps(result, indent=None, allow_nan=False, default=_json_default))
+    else:
+        click.echo(text(result), err=True)
+
+
+def _json_default(o: Any) -> Any:
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+
+
+def common(fn: Callable) -> Callable:
+    """--json and --debug on every command."""
+    @click.option("--json", "as_json", is_flag=True, help="Machine-readable result on stdout.")
+    @click.option("--debug", is_flag=True, help="Show a traceback on errors.")
+    @functools.wraps(fn)
+    def wrapper(*args: Any, debug: bool = False, **kwargs: Any) -> Any:
+        ctx = click.get_current_context()
+        ctx.ensure_object(dict)["debug"] = debug or ctx.obj.get("debug", False)
+        return fn(*args, **kwargs)
+
+    return wrapper
+
+
+def _parse_map(ctx: click.Context, param: click.Parameter, value: tuple[str, ...]) -> dict[str, str]:
+    out = {}
+    for item in value:
+        stream, eq, topic = item.partition("=")
+        if not eq or not stream or not topic:
+            raise click.BadParameter(f"{item!r}: expected STREAM=TOPIC, e.g. imu=/mavros/imu/data")
+        out[stream.strip()] = topic.strip()
+    return out
+
+
+def source_options(fn: Callable) -> Callable:
+    """--vehicle, the raw-scale flags, --map and --segment, for every command that reads a source."""
+    fn = click.option("--segment", type=click.IntRange(min=1), default=None,
+                      help="Use only flight N (take-off to landing) of a multi-flight log.")(fn)
+    fn = click.option("--map", "mapping", multiple=True, callback=_parse_map,
+                      help="STREAM=TOPIC override, e.g. imu=/some/topic (repeatable).")(fn)
+    fn = click.option("--accel-scale", type=float, help="Accelerometer m/s^2 per LSB (raw logs).")(fn)
+    fn = click.option("--gyro-scale", type=float, help="Gyro rad/s per LSB (raw logs).")(fn)
+    fn = click.option("--vehicle", type=click.Path(dir_okay=False, path_type=Path),
+                      help="vehicle.toml: mass, inertia, rotors, thrust curve, [imu] scales.")(fn)
+    return fn
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="qlog")
+@click.option("--debug", is_flag=True, help="Show a traceback on errors.")
+@click.pass_context
+def main(ctx: click.Context, debug: bool) -> None:
+    """qlog: quadrotor flight-log analysis and offline model fitting.
+
+    \b
+    Example:
+      qlog demo -o demo_out
+    """
+    ctx.ensure_object(dict)["debug"] = debug
+
+
+@main.command("import", epilog=f"\b\nExample:\n  {EXAMPLES['import']}")
+@click.argument("src", type=click.Path(exists=True, path_type=Path))
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="Output NAME.qlog directory.")
+@source_options
+@common
+def import_cmd(src: Path, output: Path, vehicle: Path | None, gyro_scale: float | None,
+               accel_scale: float | None, mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
+    """Import a flight log into a normalized NAME.qlog flight."""
+    from .pipeline import import_flight
+    from .render import info_text
+
+    result = import_flight(src, output, vehicle=vehicle, gyro_scale=gyro_scale, accel_scale=accel_scale,
+                           mapping=mapping, segment=segment, progress_label="import")
+    _emit(click.get_current_context(), result, info_text, as_json)
+
+
+@main.command("info", epilog=f"\b\nExample:\n  {EXAMPLES['info']}")
+@click.argument("src", type=click.Path(exists=True, path_type=Path))
+@source_options
+@common
+def info_cmd(src: Path, vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
+             mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
+    """Streams, rates, duration, gaps and the integrity report of a log, a flight, or every log in a folder."""
+    from .pipeline import info_many
+    from .render import info_text
+
+    results = info_many(src, vehicle=vehicle, gyro_scale=gyro_scale, accel_scale=accel_scale, mapping=mapping,
+                        segment=segment)
+    failed = False
+    for r in results:
+        failed |= r.get("status") == "error"
+        if as_json:
+            click.echo(json.dumps(r, allow_nan=False, default=_json_default))
+        else:
+            click.echo(info_text(r), err=True)
+    if failed:
+        sys.exit(1)
+
+
+@main.command("simulate", epilog=f"\b\nExample:\n  {EXAMPLES['simulate']}")
+@click.option("--scenario", required=True, help="hover, figure8, fast_figure8, yaw_steps, yaw_sweep, dash.")
+@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Output folder: flight.bin or flight.qlog, vehicle.toml (nominal), truth.json.")
+@click.option("--effect", "effects", multiple=True, help="Hidden effect NAME:PARAM=V[,V..] (repeatable).")
+@click.option("--format", "fmt", type=click.Choice(["sdlog", "flight"]), default="sdlog", show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--duration", type=float, default=None, help="Seconds (default: the scenario's).")
+@common
+def simulate_cmd(scenario: str, output: Path, effects: tuple[str, ...], fmt: str, seed: int,
+                 duration: float | None, as_json: bool) -> None:
+    """Simulate a closed-loop flight with known truth (and optional hidden effects)."""
+    from .pipeline import simulate_to
+    from .render import simulate_text
+
+    try:
+        result = simulate_to(scenario, output, effects=effects, fmt=fmt, seed=seed, duration_s=duration)
+    except ValueError as e:
+        raise click.UsageError(str(e)) from e
+    _emit(click.get_current_context(), result, simulate_text, as_json)
+
+
+@main.command("demo", epilog=f"\b\nExample:\n  {EXAMPLES['demo']}")
+@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("demo_out"),
+              show_default=True, help="Folder for everything the demo makes.")
+@click.option("--samples", type=click.Path(file_okay=False, exists=True, path_type=Path), default=None,
+              help="Sample-log folder (default: the bundled sample_logs/).")
+@common
+def demo_cmd(output: Path, samples: Path | None, as_json: bool) -> None:
+    """Run the main job end to end on the bundled sample logs."""
+    from .demo import run_demo
+    from .render import demo_text
+
+    result = run_demo(output, samples)
+    _emit(click.get_current_context(), result, demo_text, as_json)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
