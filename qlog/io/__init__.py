@@ -25,6 +25,10 @@ from ..vehicle import Vehicle, load_vehicle
 FORMATS: dict[str, str] = {
     "flight": "qlog.io.store",
     "sdlog": "qlog.io.sdlog",
+    "ulog": "qlog.io.ulog",
+    "rosbag1": "qlog.io.rosbag",
+    "rosbag2": "qlog.io.rosbag2",
+    "mcap": "qlog.io.mcap",
 }
 """Format name -> module implementing detect/read. Checked in order; ``flight`` (a saved .qlog) first."""
 
@@ -70,7 +74,11 @@ def detect(path: str | Path) -> str:
             mod = format_module(name)
         except ImportError:
             continue
-        if mod.detect(p):
+        try:
+            found = mod.detect(p)
+        except (OSError, ValueError):  # detection is best effort: unreadable as this format
+            found = False
+        if found:
             return name
     raise UnknownFormatError(f"{p}: not a recognised flight log (tried {', '.join(FORMATS)})")
 
@@ -89,7 +97,7 @@ def sha256_of(path: str | Path) -> str:
 
 def load(path: str | Path, vehicle: str | Path | Vehicle | None = None, gyro_scale: float | None = None,
          accel_scale: float | None = None, mapping: Mapping[str, str] | None = None,
-         format: str | None = None, **extra: Any) -> Flight:
+         format: str | None = None, segment: int | None = None, **extra: Any) -> Flight:
     """Import any supported source into a normalized :class:`~qlog.flight.Flight`.
 
     Parameters
@@ -99,6 +107,7 @@ def load(path: str | Path, vehicle: str | Path | Vehicle | None = None, gyro_sca
     gyro_scale, accel_scale : raw LSB -> rad/s and m/s^2, overriding the vehicle's [imu]
     mapping : stream -> topic overrides
     format : skip detection and use this registered format
+    segment : keep only flight segment N (1-based, take-off to landing); None keeps the whole log
 
     Raises
     ------
@@ -115,4 +124,9 @@ def load(path: str | Path, vehicle: str | Path | Vehicle | None = None, gyro_sca
     flight = format_module(name).read(p, opts)
     if veh is not None and flight.meta.vehicle is None:
         flight = flight.with_meta(vehicle=veh.source or None)
-    return flight
+    try:
+        from ..segments import select_segment, with_segments
+    except ImportError:  # segment detection not available in this build
+        return flight
+    flight = with_segments(flight)
+    return flight if segment is None else select_segment(flight, segment)
