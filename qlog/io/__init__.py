@@ -29,6 +29,8 @@ FORMATS: dict[str, str] = {
     "rosbag1": "qlog.io.rosbag",
     "rosbag2": "qlog.io.rosbag2",
     "mcap": "qlog.io.mcap",
+    "blackbox": "qlog.io.blackbox",
+    "dataflash": "qlog.io.dataflash",
 }
 """Format name -> module implementing detect/read. Checked in order; ``flight`` (a saved .qlog) first."""
 

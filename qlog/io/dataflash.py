@@ -1,0 +1,223 @@
+"""ArduPilot DataFlash (``.bin``) importer: pymavlink's DFReader decodes the messages,
+:mod:`qlog.io.dataflash_streams` converts them.
+
+Time is the messages' boot clock: ``TimeUS`` (µs) in modern logs, ``TimeMS`` (ms) in legacy (2014-era)
+logs; a legacy GPS message's ``TimeMS`` is GPS-week time and is never used as boot time. The importer
+walks the message framing itself to report skipped bytes and an incomplete last message (a truncated
+file keeps everything before the damage). Segments come from the land-detector events
+(EV 28 NOT_LANDED / 18 LAND_COMPLETE / 11 DISARMED), else from :mod:`qlog.segments`' heuristics.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..errors import FormatError, MissingDataError, MissingDependencyError
+from ..flight import STREAM_TYPES, Flight, FlightMeta, Source, kind_of
+from ..report import ImportReport, StreamReport, finish_report
+from ..segments import with_segments
+from . import ImportOptions, sha256_of
+from . import dataflash_streams as dfs
+
+NAME = "dataflash"
+IMPORTER_VERSION = f"{__version__}+dataflash1"
+CLOCK = "ArduPilot time since boot"
+HEAD = b"\xa3\x95"
+FMT_TYPE = 0x80
+FMT_LEN = 89
+
+
+def detect(path: Path) -> bool:
+    """A file starting with a DataFlash FMT message (0xA3 0x95 0x80, length 89)."""
+    p = Path(path)
+    if not p.is_file():
+        return False
+    with open(p, "rb") as fh:
+        head = fh.read(5)
+    return len(head) == 5 and head[:3] == HEAD + bytes([FMT_TYPE]) and head[4] == FMT_LEN
+
+
+def read(path: Path, options: ImportOptions) -> Flight:
+    """Import a DataFlash log.
+
+    Raises
+    ------
+    FormatError
+        Not a DataFlash log, or no message could be decoded.
+    MissingDataError
+        None of the messages the importer converts is logged.
+    """
+    p = Path(path)
+    rep = ImportReport(format=NAME)
+    data = _read_bytes(p)
+    _scan_framing(data, rep)
+    msgs, params, printed = _collect(p)
+    rep.notes.extend(dict.fromkeys(x.strip() for x in printed.splitlines() if x.strip() and "Skipped" not in x))
+    if not msgs:
+        raise FormatError(p, "no DataFlash messages could be decoded")
+    legacy = not any("TimeUS" in cols for cols in msgs.values())
+    rep.time_source = ("legacy TimeMS (ms since boot; GPS TimeMS is GPS-week time and not used)" if legacy
+                       else "TimeUS (µs since boot)")
+    rep.layout = "DataFlash, " + ("legacy TimeMS messages" if legacy else "TimeUS messages with FMTU units")
+    rep.records_read = int(msgs.pop("_count", {}).get("n", 0))
+    series = dfs.series(msgs, params, rep)
+    if not series:
+        raise MissingDataError(f"{p}: no IMU, motor, EKF, attitude, throttle or battery message found; logged: "
+                               f"{', '.join(sorted(msgs))}")
+    t0_us = math.floor(min(s.t_us[0] for s in series.values()))
+    streams = {}
+    for name, s in series.items():
+        rep.streams[name] = StreamReport(0, 0.0, 0.0, duplicates=s.duplicates, out_of_order=s.out_of_order,
+                                         time_handling=f"{s.attrs.get('source', '')} {s.attrs.get('time_field', '')}"
+                                                       f"; sorted, first of duplicated stamps kept")
+        streams[name] = STREAM_TYPES[kind_of(name)]((s.t_us - t0_us) * 1e-6, attrs=s.attrs, **s.fields)
+    used = {str(s.attrs.get("source", "")).split("[")[0].split(" ")[0] for s in series.values()}
+    rep.records_kept = int(sum(len(c["_boot_us"]) for k, c in msgs.items() if k in used or
+                               (k in ("ISBH", "ISBD") and "ISBH/ISBD" in used)))
+    info = dfs.info(msgs, t0_us)
+    meta = FlightMeta(t0_ns=int(t0_us) * 1000, clock=CLOCK, name=p.stem,
+                      sources=(Source(str(p), sha256_of(p), NAME, __name__, IMPORTER_VERSION),),
+                      params={**params.first, "changed_parameters": params.changes(t0_us), "info": info})
+    flight = finish_report(Flight(meta, streams), rep, nominal_hz=dfs.nominal(params, streams))
+    land = dfs.landed(msgs, t0_us)
+    return with_segments(flight, landed=land)
+
+
+def _read_bytes(p: Path) -> bytes:
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise FormatError(p, f"cannot read the file: {e}") from e
+    if not data.startswith(HEAD + bytes([FMT_TYPE])):
+        raise FormatError(p, f"not a DataFlash log: expected the FMT header a3 95 80, found {data[:3].hex(' ')}", 0)
+    return data
+
+
+def _scan_framing(data: bytes, rep: ImportReport) -> None:
+    """Walk the messages (lengths from the FMT messages) to find skipped bytes and a truncated last message."""
+    lengths = {FMT_TYPE: FMT_LEN}
+    n = len(data)
+    pos = 0
+    while pos + 3 <= n:
+        if data[pos:pos + 2] == HEAD and data[pos + 2] in lengths:
+            typ = data[pos + 2]
+            size = lengths[typ]
+            if pos + size > n:
+                rep.truncated_tail_bytes = n - pos
+                return
+            if typ == FMT_TYPE and data[pos + 4] >= 3:
+                lengths[data[pos + 3]] = data[pos + 4]
+            pos += size
+            continue
+        nxt = data.find(HEAD, pos + 1)
+        while nxt >= 0 and nxt + 2 < n and data[nxt + 2] not in lengths:
+            nxt = data.find(HEAD, nxt + 1)
+        stop = n if nxt < 0 else nxt
+        if stop == n and n - pos < 3 + 1:
+            rep.truncated_tail_bytes = n - pos
+            return
+        _lose(rep, pos, stop, "bytes outside any known message (unknown type or lost framing)")
+        pos = stop
+    if pos < n:
+        rep.truncated_tail_bytes = n - pos
+
+
+def _lose(rep: ImportReport, start: int, end: int, reason: str) -> None:
+    if len(rep.lost_bytes) >= 100:
+        last = rep.lost_bytes[-1]
+        last.update(end=int(end), reason="further damaged regions merged: " + reason)
+        return
+    rep.lose(start, end, reason)
+
+
+class Params:
+    """PARM messages: the first value of each parameter and the later changes (t_us, name, value)."""
+
+    def __init__(self) -> None:
+        self.first: dict[str, float] = {}
+        self._changes: list[tuple[float, str, float]] = []
+
+    def add(self, t_us: float | None, name: str, value: float) -> None:
+        value = float(value)
+        if name not in self.first:
+            self.first[name] = value if math.isfinite(value) else str(value)
+        elif self.first.get(name) != value and (not self._changes or self._changes[-1][1:] != (name, value)):
+            self._changes.append((t_us if t_us is not None else float("nan"), name, value))
+
+    def get(self, name: str, default: float | None = None) -> Any:
+        return self.first.get(name, default)
+
+    def changes(self, t0_us: float) -> list[list[Any]]:
+        return [[round((t - t0_us) * 1e-6, 6) if math.isfinite(t) else None, k, v] for t, k, v in self._changes]
+
+
+def _collect(p: Path) -> tuple[dict[str, dict[str, Any]], Params, str]:
+    """Columns (name -> array or list) of every wanted message type, the parameters, pymavlink's printout."""
+    try:
+        from pymavlink import DFReader
+    except ImportError as e:
+        raise MissingDependencyError("reading DataFlash needs pymavlink: pip install pymavlink") from e
+    out = io.StringIO()
+    rows: dict[str, list[list[Any]]] = defaultdict(list)
+    fmts: dict[str, Any] = {}
+    params = Params()
+    last_boot_us = None
+    count = 0
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+            reader = DFReader.DFReader_binary(str(p), zero_time_base=True)
+            while True:
+                m = reader.recv_msg()
+                if m is None:
+                    break
+                count += 1
+                name = m.fmt.name
+                cols = m.fmt.columns
+                if cols and cols[0] == "TimeUS":
+                    last_boot_us = float(m._elements[0])
+                elif cols and cols[0] == "TimeMS" and name not in ("GPS", "GPS2"):
+                    last_boot_us = float(m._elements[0]) * 1000.0
+                if name == "PARM":
+                    params.add(last_boot_us, m.Name, m.Value)
+                    continue
+                if name not in dfs.WANTED:
+                    continue
+                if name in fmts and fmts[name] is not m.fmt and fmts[name].columns != cols:
+                    continue  # a redefined format: keep the first layout only
+                fmts.setdefault(name, m.fmt)
+                el = list(m._elements)
+                el.append(last_boot_us)
+                rows[name].append(el)
+    except Exception as e:  # pymavlink raises many kinds on corrupt FMT definitions; this is the adapter boundary
+        if not rows:
+            raise FormatError(p, f"DataFlash definitions are corrupt; pymavlink failed with "
+                                 f"{type(e).__name__}: {e}") from e
+        out.write(f"decoding stopped early: pymavlink failed with {type(e).__name__}: {e}\n")
+    cols = {name: _columns(fmts[name], r) for name, r in rows.items()}
+    if cols:
+        cols["_count"] = {"n": count}
+    return cols, params, out.getvalue()
+
+
+def _columns(fmt: Any, rows: list[list[Any]]) -> dict[str, Any]:
+    cols: dict[str, Any] = {}
+    for i, (c, f, mul) in enumerate(zip(fmt.columns, fmt.format, fmt.msg_mults)):
+        vals = [r[i] for r in rows]
+        if f == "a":
+            cols[c] = np.array([np.frombuffer(bytes(v), dtype="<i2") if isinstance(v, (bytes, bytearray))
+                                else np.asarray(v, dtype=np.int16) for v in vals])
+        elif f in "nNZ":
+            cols[c] = [v.decode("utf-8", "replace").rstrip("\0") if isinstance(v, bytes) else str(v) for v in vals]
+        else:
+            a = np.asarray(vals, dtype=np.float64)
+            cols[c] = a * mul if mul is not None else a
+    cols["_boot_us"] = np.array([np.nan if r[-1] is None else r[-1] for r in rows], dtype=np.float64)
+    return cols
