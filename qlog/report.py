@@ -127,16 +127,19 @@ def stale_channels(m: Motors, min_s: float = STALE_MIN_S) -> list[dict[str, Any]
     if a is None or len(m) < 3:
         return []
     changes = np.diff(a, axis=0) != 0
-    any_other = changes.sum(axis=1)
+    dt = np.diff(m.t_s)
+    # A hold across a logging gap (between logs, a dropout) says nothing about the ESC.
+    gap = dt > GAP_FACTOR * float(np.median(dt))
     out = []
     for j in range(a.shape[1]):
-        still = ~changes[:, j] & (any_other - changes[:, j] > 0)
-        # runs of consecutive True in `still`
-        edges = np.diff(np.concatenate([[0], still.astype(np.int8), [0]]))
+        others = np.delete(changes, j, axis=1).any(axis=1) if a.shape[1] > 1 else np.zeros(len(dt), bool)
+        held = ~changes[:, j] & ~gap
+        edges = np.diff(np.concatenate([[0], held.astype(np.int8), [0]]))
         starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
         for s0, e0 in zip(starts, ends):
             length = float(m.t_s[e0] - m.t_s[s0])
-            if length >= min_s and a[s0, j] != 0:
+            moving = int(np.count_nonzero(others[s0:e0]))
+            if length >= min_s and a[s0, j] != 0 and moving >= max(3, (e0 - s0) // 10):
                 out.append({"channel": j + 1, "t_s": float(m.t_s[s0]), "length_s": length})
     return out
 

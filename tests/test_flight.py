@@ -57,3 +57,17 @@ def test_window_partition_identity(n, a, b):
     left, right = s.window(-1, cut), s.window(cut, 1e9)
     assert len(left) + len(right) == n
     np.testing.assert_array_equal(np.concatenate([left.t_s, right.t_s]), s.t_s)
+
+
+def test_stale_motor_channel_detected_but_not_across_gaps():
+    from qlog.report import stale_channels
+
+    t = np.arange(2000) * 0.002
+    rpm = 6000 + 50 * np.sin(np.outer(t, [3.0, 4.0, 5.0, 6.0]))
+    rpm[500:1500, 2] = rpm[500, 2]  # ESC 3 stops reporting for 2 s
+    found = stale_channels(Motors(t, rpm=rpm))
+    assert [(s["channel"], round(s["length_s"], 1)) for s in found] == [(3, 2.0)]
+    # a logging gap with all channels frozen is not a stale ESC
+    t2 = np.concatenate([t[:1000], t[1000:] + 60.0])
+    rpm2 = 6000 + 50 * np.sin(np.outer(np.arange(2000) * 0.002, [3.0, 4.0, 5.0, 6.0]))
+    assert stale_channels(Motors(t2, rpm=rpm2)) == []
