@@ -1,0 +1,1 @@
+"""Visual outputs: the only package that imports plotting libraries (matplotlib for PNGs, rerun)."""
