@@ -22,6 +22,8 @@ EXAMPLES = {
     "info": "qlog info hover.qlog      |  qlog info ../shared/data/real --json",
     "simulate": "qlog simulate --scenario figure8 --effect linear_drag:d=0.4,0.4,0.1 --seed 1 -o out/fig8",
     "demo": "qlog demo -o demo_out",
+    "spectrogram": "qlog spectrogram sample_logs/hover/flight.bin --vehicle sample_logs/hover/vehicle.toml "
+                   "--png hover_spectrogram.png",
 }
 
 
@@ -160,18 +162,58 @@ def info_cmd(src: Path, vehicle: Path | None, gyro_scale: float | None, accel_sc
 @click.option("--format", "fmt", type=click.Choice(["sdlog", "flight"]), default="sdlog", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--duration", type=float, default=None, help="Seconds (default: the scenario's).")
+@click.option("--vehicle", type=click.Path(dir_okay=False, exists=True, path_type=Path), default=None,
+              help="Nominal vehicle.toml (default: the built-in 1.1 kg quad).")
+@click.option("--imu-rate", type=click.FloatRange(min=50), default=2000.0, show_default=True, help="IMU rate, Hz.")
+@click.option("--odom-rate", type=click.FloatRange(min=1), default=100.0, show_default=True,
+              help="Odometry (motion capture) rate, Hz.")
+@click.option("--no-vibration", is_flag=True, help="No rotor-harmonic vibration in the IMU.")
 @common
 def simulate_cmd(scenario: str, output: Path, effects: tuple[str, ...], fmt: str, seed: int,
-                 duration: float | None, as_json: bool) -> None:
+                 duration: float | None, vehicle: Path | None, imu_rate: float, odom_rate: float,
+                 no_vibration: bool, as_json: bool) -> None:
     """Simulate a closed-loop flight with known truth (and optional hidden effects)."""
     from .pipeline import simulate_to
     from .render import simulate_text
 
     try:
-        result = simulate_to(scenario, output, effects=effects, fmt=fmt, seed=seed, duration_s=duration)
+        result = simulate_to(scenario, output, effects=effects, fmt=fmt, seed=seed, duration_s=duration,
+                             vehicle=vehicle, imu_rate_hz=imu_rate, odom_rate_hz=odom_rate,
+                             vibration=not no_vibration)
     except ValueError as e:
         raise click.UsageError(str(e)) from e
     _emit(click.get_current_context(), result, simulate_text, as_json)
+
+
+def _load(src: Path, vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
+          mapping: dict[str, str], segment: int | None):
+    from .io import load
+
+    return load(src, vehicle=vehicle, gyro_scale=gyro_scale, accel_scale=accel_scale, mapping=mapping,
+                segment=segment)
+
+
+@main.command("spectrogram", epilog=f"\b\nExample:\n  {EXAMPLES['spectrogram']}")
+@click.argument("src", type=click.Path(exists=True, path_type=Path))
+@click.option("--axis", "axes", multiple=True,
+              type=click.Choice(["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"]),
+              help="IMU axis (repeatable; default all present).")
+@click.option("--harmonics", type=click.IntRange(1, 20), default=6, show_default=True)
+@click.option("--window", "window_s", type=click.FloatRange(min=0.01), default=None,
+              help="STFT window, s (default: ~2 Hz resolution).")
+@click.option("--png", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write a PNG figure.")
+@source_options
+@common
+def spectrogram_cmd(src: Path, axes: tuple[str, ...], harmonics: int, window_s: float | None, png: Path | None,
+                    vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
+                    mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
+    """IMU spectrogram with each rotor's harmonic lines, alias-aware, scored in dB above background."""
+    from .render import spectrogram_text
+    from .vibration import spectrogram
+
+    flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
+    _emit(click.get_current_context(), spectrogram(flight, axes or None, harmonics, window_s, png),
+          spectrogram_text, as_json)
 
 
 @main.command("demo", epilog=f"\b\nExample:\n  {EXAMPLES['demo']}")

@@ -11,6 +11,7 @@ from .errors import QlogError, UnknownFormatError
 from .io import detect, load
 from .io.store import save_flight
 from .progress import terminal_progress
+from .vehicle import load_vehicle
 from .summary import describe
 
 
@@ -82,7 +83,8 @@ def info_many(src: str | Path, **options: Any) -> list[dict[str, Any]]:
 
 
 def simulate_to(scenario: str, output: str | Path, effects: Iterable[str] = (), fmt: str = "sdlog",
-                seed: int = 0, duration_s: float | None = None) -> dict[str, Any]:
+                seed: int = 0, duration_s: float | None = None, vehicle: str | Path | None = None,
+                imu_rate_hz: float = 2000.0, odom_rate_hz: float = 100.0, vibration: bool = True) -> dict[str, Any]:
     """Simulate ``scenario`` and write the log, the nominal vehicle.toml and truth.json into ``output``.
 
     Raises
@@ -96,7 +98,9 @@ def simulate_to(scenario: str, output: str | Path, effects: Iterable[str] = (), 
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}; choose from {', '.join(SCENARIOS)}")
     parsed = dict(parse_effect_arg(e) for e in effects)
-    res = simulate(scenario, effects=parsed, seed=seed, duration_s=duration_s)
+    veh = load_vehicle(vehicle) if vehicle is not None else None
+    res = simulate(scenario, vehicle=veh, effects=parsed, seed=seed, duration_s=duration_s,
+                   imu_rate_hz=imu_rate_hz, odom_rate_hz=odom_rate_hz, vibration=vibration)
     written = res.save(output, format=fmt)
     return {"scenario": scenario, "seed": seed, "format": fmt, "effects": parsed, "output": str(output),
             "duration_s": res.flight.duration_s, "files": [str(w) for w in (written or [])],

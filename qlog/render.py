@@ -42,3 +42,26 @@ def demo_text(d: dict[str, Any]) -> str:
     for step in d.get("steps", []):
         lines.append(f"  {step['name']}: {step['summary']}")
     return "\n".join(lines)
+
+
+def spectrogram_text(d: dict[str, Any]) -> str:
+    lines = [f"spectrogram of {d['stream']} at {d['fs_hz']:.0f} Hz: {d['frames']} frames, "
+             f"{d['resolution_hz']:.2f} Hz resolution"]
+    li = d["lines"]
+    if not li["available"]:
+        lines.append(f"  rotor lines unavailable because {li['unavailable']}")
+    else:
+        lines.append(f"  rotor lines from {li['motors']} ({li['source']}), {li['n_motors']} motors x "
+                     f"{li['harmonics']} harmonics")
+        rs = d.get("rpm_scale") or {}
+        if rs.get("message"):
+            lines.append(f"  rpm scale: {rs['message']}")
+    for axis, a in d["axes"].items():
+        noisy = ", ".join(f"{h['harmonic']}x{' (aliased)' if h.get('aliased') else ''}"
+                          for h in a.get("groups", []) if h.get("carries_noise"))
+        nf = a["noise_floor"]["density"]
+        lines.append(f"  {axis:<8} floor {nf if nf is not None else float('nan'):.3g} {a['noise_floor']['density_unit']}"
+                     f"; harmonics carrying noise: {noisy or 'none'}")
+    if d.get("png"):
+        lines.append(f"  figure: {d['png']}")
+    return "\n".join(lines)
