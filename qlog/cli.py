@@ -24,6 +24,8 @@ EXAMPLES = {
     "demo": "qlog demo -o demo_out",
     "spectrogram": "qlog spectrogram sample_logs/hover/flight.bin --vehicle sample_logs/hover/vehicle.toml "
                    "--png hover_spectrogram.png",
+    "notch": "qlog notch sample_logs/hover/flight.bin --vehicle sample_logs/hover/vehicle.toml "
+             "--export betaflight -o rpm_filter.txt",
 }
 
 
@@ -214,6 +216,38 @@ def spectrogram_cmd(src: Path, axes: tuple[str, ...], harmonics: int, window_s: 
     flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
     _emit(click.get_current_context(), spectrogram(flight, axes or None, harmonics, window_s, png),
           spectrogram_text, as_json)
+
+
+@main.command("notch", epilog=f"\b\nExample:\n  {EXAMPLES['notch']}")
+@click.argument("src", type=click.Path(exists=True, path_type=Path))
+@click.option("--q", type=click.FloatRange(min=0.1, max=100), default=5.0, show_default=True, help="Notch Q.")
+@click.option("--harmonics", type=click.IntRange(1, 16), default=6, show_default=True)
+@click.option("--formula", type=click.Choice(["px4", "betaflight"]), default="px4", show_default=True)
+@click.option("--rpm-smoothing", "rpm_smoothing", type=click.FloatRange(min=0), default=None,
+              help="Exponential RPM smoothing time constant, s (default: 0.02 for commanded RPM, 0 measured).")
+@click.option("--mode", type=click.Choice(["static", "dynamic", "both"]), default="both", show_default=True)
+@click.option("--optimize", is_flag=True, help="Choose Q and harmonics under a phase-lag budget.")
+@click.option("--phase-budget", type=click.FloatRange(min=1), default=30.0, show_default=True,
+              help="Phase-lag budget at 30 Hz, degrees (with --optimize).")
+@click.option("--export", "export", type=click.Choice(["px4", "ardupilot", "betaflight", "c", "json"]), default=None)
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
+              help="Export file (folder for --export c).")
+@source_options
+@common
+def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: float | None, mode: str,
+              optimize: bool, phase_budget: float, export: str | None, output: Path | None,
+              vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
+              mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
+    """Design static and RPM-tracking notch filters, evaluate them on the log, export firmware settings."""
+    from .render import notch_text
+    from .vibration import notch
+
+    if export and output is None:
+        raise click.UsageError("--export needs -o OUT")
+    flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
+    result = notch(flight, q=q, harmonics=harmonics, formula=formula, rpm_smoothing_s=rpm_smoothing, mode=mode,
+                   optimize=optimize, phase_budget_deg=phase_budget, export=export, out=output, source=str(src))
+    _emit(click.get_current_context(), result, notch_text, as_json)
 
 
 @main.command("demo", epilog=f"\b\nExample:\n  {EXAMPLES['demo']}")

@@ -65,3 +65,31 @@ def spectrogram_text(d: dict[str, Any]) -> str:
     if d.get("png"):
         lines.append(f"  figure: {d['png']}")
     return "\n".join(lines)
+
+
+def notch_text(d: dict[str, Any]) -> str:
+    s = d["settings"]
+    lines = [f"notch bank: {s['harmonics']} harmonics x {len(s.get('median_rpm') or [])} motors, Q {s['q']}, "
+             f"{s['formula']} form, fs {s['fs_hz']:.0f} Hz, RPM from {d.get('motors_stream')} ({s.get('rpm_source')})"]
+    var = d["variance"]
+    stages = [k for k in ("raw", "static", "dynamic") if k in var]
+    lines.append("  variance     " + "".join(f"{k:>12}" for k in stages))
+    for axis in var["raw"]:
+        lines.append(f"  {axis:<12} " + "".join(f"{var[k][axis]:>12.4g}" for k in stages))
+    att = [h for h in d["harmonics"] if h["motor"] == 1]
+    if att:
+        lines.append("  motor 1 attenuation, dB: " + ", ".join(
+            f"{h['harmonic']}x {h['attenuation_db'].get('dynamic') or float('nan'):.0f}"
+            + (" (aliased)" if h.get("aliased") else "") for h in att))
+    lag = (d.get("phase_lag_deg") or {}).get("dynamic_at_median_rpm", {}).get("phase_lag_deg")
+    if lag:
+        lines.append("  phase lag of the dynamic cascade: " + ", ".join(f"{v:.1f} deg at {k} Hz" for k, v in lag.items()))
+    opt = (d.get("optimize") or {}).get("choice")
+    if opt:
+        lines.append(f"  optimised: Q {opt['q']}, {opt['harmonics']} harmonics, residual {opt['residual_db']:.1f} dB, "
+                     f"lag {opt['phase_lag_deg']:.1f} deg")
+    for n in d.get("notes", []):
+        lines.append(f"  note: {n}")
+    if d.get("exported"):
+        lines.append(f"  exported {d['exported']['target']}: {', '.join(d['exported']['files'])}")
+    return "\n".join(lines)

@@ -36,3 +36,53 @@ def spectrogram(flight: Flight, axes: Sequence[str] | None = None, harmonics: in
 
         out["png"] = str(write_spectrogram_png(res, png))
     return out
+
+
+def notch_settings_from_report(report: dict[str, Any], source: str = ""):
+    """Firmware-independent :class:`~qlog.export.notch_params.NotchSettings` of a notch report.
+
+    With ``--optimize`` results present, the chosen Q and harmonic count are used.
+    """
+    import numpy as np
+
+    from .export.notch_params import NotchSettings
+
+    s = report["settings"]
+    choice = (report.get("optimize") or {}).get("choice") or {}
+    q = float(choice.get("q", s["q"]))
+    harmonics = int(choice.get("harmonics", s["harmonics"]))
+    median_rpm = [r for r in s.get("median_rpm") or [] if r is not None]
+    f1 = float(np.median(median_rpm)) / 60.0 if median_rpm else None
+    static_rpm = s.get("static_rpm")
+    static = tuple(k * static_rpm / 60.0 for k in range(1, harmonics + 1)) if static_rpm else ()
+    mode = s["mode"] if static or s["mode"] == "dynamic" else "dynamic"
+    return NotchSettings(fs_hz=float(s["fs_hz"]), q=q, harmonics=harmonics, n_motors=max(len(median_rpm), 1),
+                         mode=mode, formula=s["formula"], rpm_smoothing_tau_s=float(s.get("rpm_smoothing_s") or 0.0),
+                         rotor_hz_median=f1, static_f0_hz=static, source=source)
+
+
+def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px4",
+          rpm_smoothing_s: float | None = None, mode: str = "both", optimize: bool = False,
+          phase_budget_deg: float = 30.0, export: str | None = None, out: str | Path | None = None,
+          source: str = "") -> dict[str, Any]:
+    """Notch design + evaluation report of ``flight``; optionally export the settings.
+
+    ``export`` is one of px4, ardupilot, betaflight, json (file ``out``) or c (directory ``out``).
+    """
+    from .export import exporter
+    from .signal.notch_eval import notch_report
+
+    motors = pick_motors(flight)
+    if motors != "motors":
+        flight = flight.with_streams(motors=flight.streams[motors])
+    report = notch_report(flight, q=q, harmonics=harmonics, formula=formula, rpm_smoothing_s=rpm_smoothing_s,
+                          mode=mode, optimize=optimize, phase_budget_deg=phase_budget_deg)
+    report["motors_stream"] = motors
+    if export is not None:
+        if out is None:
+            raise ValueError("--export needs -o OUT")
+        settings = notch_settings_from_report(report, source)
+        name = "notch_c" if export == "c" else ("notch_json" if export == "json" else export)
+        files = exporter(name).export(settings, out, target=name)
+        report["exported"] = {"target": export, "files": [str(f) for f in files], "settings": settings.to_dict()}
+    return report
