@@ -22,6 +22,7 @@ EXAMPLES = {
     "info": "qlog info hover.qlog      |  qlog info ../shared/data/real --json",
     "simulate": "qlog simulate --scenario figure8 --effect linear_drag:d=0.4,0.4,0.1 --seed 1 -o out/fig8",
     "demo": "qlog demo -o demo_out",
+    "view": "qlog view sample_logs/hover/flight.bin --vehicle sample_logs/hover/vehicle.toml -o hover.rrd",
     "spectrogram": "qlog spectrogram sample_logs/hover/flight.bin --vehicle sample_logs/hover/vehicle.toml "
                    "--png hover_spectrogram.png",
     "notch": "qlog notch sample_logs/hover/flight.bin --vehicle sample_logs/hover/vehicle.toml "
@@ -204,17 +205,19 @@ def _load(src: Path, vehicle: Path | None, gyro_scale: float | None, accel_scale
 @click.option("--window", "window_s", type=click.FloatRange(min=0.01), default=None,
               help="STFT window, s (default: ~2 Hz resolution).")
 @click.option("--png", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write a PNG figure.")
+@click.option("--rerun", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Add the spectrogram to this Rerun .rrd (created or extended).")
 @source_options
 @common
 def spectrogram_cmd(src: Path, axes: tuple[str, ...], harmonics: int, window_s: float | None, png: Path | None,
-                    vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
+                    rerun: Path | None, vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
                     mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
     """IMU spectrogram with each rotor's harmonic lines, alias-aware, scored in dB above background."""
     from .render import spectrogram_text
     from .vibration import spectrogram
 
     flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
-    _emit(click.get_current_context(), spectrogram(flight, axes or None, harmonics, window_s, png),
+    _emit(click.get_current_context(), spectrogram(flight, axes or None, harmonics, window_s, png, rerun=rerun),
           spectrogram_text, as_json)
 
 
@@ -232,10 +235,12 @@ def spectrogram_cmd(src: Path, axes: tuple[str, ...], harmonics: int, window_s: 
 @click.option("--export", "export", type=click.Choice(["px4", "ardupilot", "betaflight", "c", "json"]), default=None)
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
               help="Export file (folder for --export c).")
+@click.option("--rerun", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Add the filter responses to this Rerun .rrd (created or extended).")
 @source_options
 @common
 def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: float | None, mode: str,
-              optimize: bool, phase_budget: float, export: str | None, output: Path | None,
+              optimize: bool, phase_budget: float, export: str | None, output: Path | None, rerun: Path | None,
               vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
               mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
     """Design static and RPM-tracking notch filters, evaluate them on the log, export firmware settings."""
@@ -246,8 +251,39 @@ def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: 
         raise click.UsageError("--export needs -o OUT")
     flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
     result = notch(flight, q=q, harmonics=harmonics, formula=formula, rpm_smoothing_s=rpm_smoothing, mode=mode,
-                   optimize=optimize, phase_budget_deg=phase_budget, export=export, out=output, source=str(src))
+                   optimize=optimize, phase_budget_deg=phase_budget, export=export, out=output, source=str(src),
+                   rerun=rerun)
     _emit(click.get_current_context(), result, notch_text, as_json)
+
+
+@main.command("view", epilog=f"\b\nExample:\n  {EXAMPLES['view']}\n  rerun hover.rrd   # open it in the viewer")
+@click.argument("src", type=click.Path(exists=True, path_type=Path))
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Output .rrd (default: SRC name + .rrd in the current folder).")
+@click.option("--spawn", is_flag=True, help="Also open the Rerun viewer.")
+@click.option("--web", is_flag=True, help="Also serve the web viewer on localhost (until Ctrl-C).")
+@source_options
+@common
+def view_cmd(src: Path, output: Path | None, spawn: bool, web: bool, vehicle: Path | None,
+             gyro_scale: float | None, accel_scale: float | None, mapping: dict[str, str], segment: int | None,
+             as_json: bool) -> None:
+    """Write the flight as a Rerun recording: 3D pose, rotors, path, time series, with a layout."""
+    from .render import view_text
+    from .viz.rerun_log import view_flight
+
+    flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
+    out = output if output is not None else Path(src.stem + ".rrd")
+    result = view_flight(flight, out, vehicle=vehicle, spawn=spawn, web=web)
+    _emit(click.get_current_context(), result, view_text, as_json)
+    if web:
+        import time
+
+        click.echo(f"serving the web viewer at {result.get('web_url')}; Ctrl-C to stop", err=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
 
 
 @main.command("demo", epilog=f"\b\nExample:\n  {EXAMPLES['demo']}")

@@ -93,3 +93,9 @@ def notch_text(d: dict[str, Any]) -> str:
     if d.get("exported"):
         lines.append(f"  exported {d['exported']['target']}: {', '.join(d['exported']['files'])}")
     return "\n".join(lines)
+
+
+def view_text(d: dict[str, Any]) -> str:
+    rows = d.get("entities") or {}
+    return (f"wrote {d.get('path')} ({d.get('bytes', 0) / 1e6:.1f} MB, {len(rows)} entities); "
+            f"open it with: rerun {d.get('path')}")

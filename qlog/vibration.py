@@ -22,8 +22,8 @@ def pick_motors(flight: Flight, motors: str = "motors") -> str:
 
 def spectrogram(flight: Flight, axes: Sequence[str] | None = None, harmonics: int = 6,
                 window_s: float | None = None, png: str | Path | None = None,
-                stream: str = "imu") -> dict[str, Any]:
-    """Spectrogram report of ``flight`` (JSON-able) and optionally its PNG.
+                stream: str = "imu", rerun: str | Path | None = None) -> dict[str, Any]:
+    """Spectrogram report of ``flight`` (JSON-able) and optionally its PNG and Rerun part.
 
     Rotor lines come from the first motors stream with RPM; the report says which.
     """
@@ -35,6 +35,12 @@ def spectrogram(flight: Flight, axes: Sequence[str] | None = None, harmonics: in
         from .viz.spectrogram_png import write_spectrogram_png
 
         out["png"] = str(write_spectrogram_png(res, png))
+    if rerun is not None:
+        from .viz.rerun_log import new_recording, write_recording
+        from .viz.rerun_pipelines import log_spectrogram_result
+
+        rec = log_spectrogram_result(new_recording(flight), res)
+        out["rerun"] = write_recording(rerun, rec, append=True)["path"]
     return out
 
 
@@ -64,7 +70,7 @@ def notch_settings_from_report(report: dict[str, Any], source: str = ""):
 def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px4",
           rpm_smoothing_s: float | None = None, mode: str = "both", optimize: bool = False,
           phase_budget_deg: float = 30.0, export: str | None = None, out: str | Path | None = None,
-          source: str = "") -> dict[str, Any]:
+          source: str = "", rerun: str | Path | None = None) -> dict[str, Any]:
     """Notch design + evaluation report of ``flight``; optionally export the settings.
 
     ``export`` is one of px4, ardupilot, betaflight, json (file ``out``) or c (directory ``out``).
@@ -85,4 +91,28 @@ def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px
         name = "notch_c" if export == "c" else ("notch_json" if export == "json" else export)
         files = exporter(name).export(settings, out, target=name)
         report["exported"] = {"target": export, "files": [str(f) for f in files], "settings": settings.to_dict()}
+    if rerun is not None:
+        report["rerun"] = _log_notch_rerun(flight, report, rerun)
     return report
+
+
+def _log_notch_rerun(flight: Flight, report: dict[str, Any], path: str | Path) -> str:
+    """Magnitude/phase of the designed bank at the median RPM, each formulation, into ``path``."""
+    import numpy as np
+
+    from .signal.notch import design_notch, notch_response
+    from .viz.rerun_log import new_recording, write_recording
+    from .viz.rerun_pipelines import log_notch_responses
+
+    s = report["settings"]
+    fs = float(s["fs_hz"])
+    f0 = np.array([k * r / 60.0 for r in (s.get("median_rpm") or []) if r for k in range(1, s["harmonics"] + 1)])
+    f0 = f0[(f0 > 0) & (f0 < 0.5 * fs)]
+    freqs = np.linspace(1.0, 0.5 * fs - 1.0, 1024)
+    mag, phase = {}, {}
+    for form in ("px4", "betaflight"):
+        h = notch_response(design_notch(f0, fs, s["q"], form=form), freqs, fs) if f0.size else np.ones_like(freqs)
+        mag[form] = 20 * np.log10(np.maximum(np.abs(h), 1e-12))
+        phase[form] = np.degrees(np.unwrap(np.angle(h)))
+    rec = log_notch_responses(new_recording(flight), freqs, mag, phase)
+    return str(write_recording(path, rec, append=True)["path"])
