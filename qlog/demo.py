@@ -2,7 +2,11 @@
 
 Each sample is a folder ``sample_logs/NAME/`` holding a log (``flight.bin``
 SD log, or another importable source), its nominal ``vehicle.toml`` and the
-simulator's ``truth.json``. The demo grows with every pipeline.
+simulator's ``truth.json`` (see sample_logs/README.md). The demo imports
+every sample, runs the vibration pipeline on the first one with rotor data,
+the pipelines that need odometry on the others, adds one real public log
+when ../shared/data/real is present, and writes everything into ``output``
+with one Rerun recording ``demo.rrd`` holding every part.
 """
 
 from __future__ import annotations
@@ -10,13 +14,15 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from .errors import QlogError
-from .io import detect
-from .pipeline import import_flight
+from .io import load
+from .io.store import save_flight
+from .summary import describe
 
 LOG_NAMES = ("flight.bin", "flight.qlog", "flight.mcap", "flight.bag", "flight.ulg", "flight_ros2")
+REAL_DEMO_LOG = "betaflight/bf420_kakutef7_AR8_1khz_LOG00037.BFL"
 
 
 def find_samples(samples: str | Path | None = None) -> Path:
@@ -29,41 +35,124 @@ def find_samples(samples: str | Path | None = None) -> Path:
     raise QlogError("no sample logs found: run from the qlog checkout (sample_logs/) or pass --samples DIR")
 
 
-def sample_sources(root: Path) -> list[dict[str, Path]]:
+def find_real(rel: str) -> Path | None:
+    """A real public log under $QLOG_REAL_DATA or ../shared/data/real beside the checkout, if present."""
+    roots = [os.environ.get("QLOG_REAL_DATA"), Path.cwd().parent / "shared" / "data" / "real",
+             Path(__file__).resolve().parents[2] / "shared" / "data" / "real"]
+    for r in roots:
+        if r and (Path(r) / rel).exists():
+            return Path(r) / rel
+    return None
+
+
+def sample_sources(root: Path) -> list[dict[str, Any]]:
     """[{name, log, vehicle, truth}] for every sample folder under root."""
     out = []
     for d in sorted(p for p in root.iterdir() if p.is_dir()):
         log = next((d / n for n in LOG_NAMES if (d / n).exists()), None)
         if log is None:
             continue
-        out.append({"name": d.name, "log": log, "vehicle": d / "vehicle.toml", "truth": d / "truth.json"})
+        truth = json.loads((d / "truth.json").read_text()) if (d / "truth.json").exists() else {}
+        out.append({"name": d.name, "log": log, "vehicle": d / "vehicle.toml" if (d / "vehicle.toml").exists()
+                    else None, "truth": truth})
     return out
 
 
-def _write_json(path: Path, obj: Any) -> None:
+def _write_json(path: Path, obj: Any) -> Path:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps(obj, indent=1, allow_nan=False, default=str), encoding="utf-8")
     os.replace(tmp, path)
+    return path
 
 
-def run_demo(output: str | Path, samples: str | Path | None = None) -> dict[str, Any]:
-    """Import every sample log, save it, and write what each step made into ``output``.
+class _Steps:
+    def __init__(self, out: Path) -> None:
+        self.out, self.steps = out, []
 
-    Returns {"output": ..., "steps": [{"name", "summary", "files"}]}.
+    def add(self, name: str, summary: str, files: list[Any]) -> None:
+        self.steps.append({"name": name, "summary": summary, "files": [str(f) for f in files]})
+
+
+def _vibration(st: _Steps, name: str, flight, rrd: Path) -> None:
+    from .vibration import notch, spectrogram
+
+    out = st.out
+    spec = spectrogram(flight, png=out / f"{name}.spectrogram.png", rerun=rrd)
+    _write_json(out / f"{name}.spectrogram.json", spec)
+    noisy = sorted({g["harmonic"] for a in spec["axes"].values() for g in a.get("groups", []) if g["carries_noise"]})
+    st.add(f"spectrogram {name}", f"harmonics carrying noise: {noisy or 'none'}; "
+           f"rpm scale: {(spec.get('rpm_scale') or {}).get('verdict', 'n/a')}",
+           [out / f"{name}.spectrogram.png", out / f"{name}.spectrogram.json"])
+    from .export import exporter
+    from .vibration import notch_settings_from_report
+
+    rep = notch(flight, rerun=rrd)
+    files = [_write_json(out / f"{name}.notch.json", rep)]
+    settings = notch_settings_from_report(rep, source=name)
+    for target, dest in (("px4", f"{name}.px4.params"), ("ardupilot", f"{name}.ardupilot.param"),
+                         ("betaflight", f"{name}.betaflight.txt"), ("notch_json", f"{name}.notch_settings.json"),
+                         ("notch_c", f"{name}_notch_c")):
+        files += exporter(target).export(settings, out / dest, target=target)
+    var = rep["variance"]
+    ax = "accel_x" if "accel_x" in var["raw"] else next(iter(var["raw"]))
+    st.add(f"notch {name}", f"{ax} variance raw {var['raw'][ax]:.3g} -> static {var['static'][ax]:.3g} -> "
+           f"dynamic {var['dynamic'][ax]:.3g}; exported PX4, ArduPilot, Betaflight, JSON, C", files)
+
+
+def run_demo(output: str | Path, samples: str | Path | None = None,
+             extra_steps: tuple[Callable[..., None], ...] = ()) -> dict[str, Any]:
+    """Run every pipeline on the sample logs and write what each step made into ``output``.
+
+    Returns {"output": ..., "samples": ..., "steps": [{"name", "summary", "files"}]}.
     """
+    from .viz.rerun_log import view_flight
+
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
     root = find_samples(samples)
-    steps = []
+    st = _Steps(out)
+    rrd = out / "demo.rrd"
+    if rrd.exists():
+        rrd.unlink()
+    flights = {}
     for s in sample_sources(root):
-        detect(s["log"])
-        veh = s["vehicle"] if s["vehicle"].exists() else None
-        d = import_flight(s["log"], out / f"{s['name']}.qlog", vehicle=veh)
+        flight = load(s["log"], vehicle=s["vehicle"])
+        save_flight(flight, out / f"{s['name']}.qlog")
+        d = describe(flight, str(s["log"]))
         _write_json(out / f"{s['name']}.info.json", d)
+        flights[s["name"]] = (s, flight)
         rates = ", ".join(f"{k} {v['rate_hz']:.0f} Hz" for k, v in d["streams"].items())
-        steps.append({"name": f"import {s['name']}", "files": [d["output"], str(out / f"{s['name']}.info.json")],
-                      "summary": f"{d['format']} {d['status']}, {d['duration_s']:.1f} s: {rates}; "
-                                 f"{len(d['issues'])} issue(s)"})
-    result = {"output": str(out), "samples": str(root), "steps": steps}
+        hidden = ", ".join(s["truth"].get("effects", {})) or "nothing"
+        st.add(f"import {s['name']}", f"{d['format']} {d['status']}, {d['duration_s']:.1f} s: {rates}; "
+               f"{len(d['issues'])} issue(s); hides {hidden}", [out / f"{s['name']}.qlog"])
+    first = next((n for n, (_, f) in flights.items() if f.motors is not None and f.imu is not None), None)
+    if first is not None:
+        s, flight = flights[first]
+        view = view_flight(flight, rrd, vehicle=s["vehicle"])
+        st.add(f"view {first}", f"Rerun recording with {len(view.get('entities') or {})} entities; "
+               f"open it with: rerun {rrd}", [rrd])
+        _vibration(st, first, flight, rrd)
+    for step in extra_steps:
+        step(st, flights, rrd)
+    real = find_real(REAL_DEMO_LOG)
+    if real is not None:
+        _real_log(st, real)
+    else:
+        st.add("real log", f"skipped: {REAL_DEMO_LOG} not found under ../shared/data/real", [])
+    result = {"output": str(out), "samples": str(root), "steps": st.steps}
     _write_json(out / "demo.json", result)
     return result
+
+
+def _real_log(st: _Steps, path: Path) -> None:
+    from .vibration import spectrogram
+
+    flight = load(path)
+    d = describe(flight, str(path))
+    spec = spectrogram(flight, png=st.out / "real_betaflight.spectrogram.png")
+    _write_json(st.out / "real_betaflight.spectrogram.json", spec)
+    imu = d["streams"].get("imu", {})
+    st.add("real Betaflight log", f"{path.name}: {d['duration_s']:.1f} s, imu {imu.get('rate_hz', 0):.0f} Hz "
+           f"({imu.get('attrs', {}).get('role', '')}); rotor lines: "
+           f"{'available' if spec['lines']['available'] else spec['lines']['unavailable']}",
+           [st.out / "real_betaflight.spectrogram.png"])
