@@ -1,0 +1,153 @@
+"""The nominal vehicle model evaluated on measured rotor speeds and states (thesis 2.6-2.9).
+
+Every function is vectorised over time: rotor speeds ``rpm`` are (N, n) RPM, one row per
+sample, quaternions ``q_wb`` (N, 4) Hamilton (w, x, y, z), body rates (N, 3) rad/s FLU.
+The rotor speeds are the speeds the rotors actually turn at; a log of *commanded* RPM is
+first passed through the vehicle's first-order lag with :func:`lag_rotor_rpm`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import rotations as rot
+from ..units import GRAVITY_W_M_S2
+from ..vehicle import Vehicle
+
+__all__ = ["lag_rotor_rpm", "nominal_accel_w", "nominal_ang_accel_b", "nominal_specific_force_b",
+           "rotor_forces_n", "thrust_torque"]
+
+
+def _rpm2d(vehicle: Vehicle, rpm: np.ndarray) -> np.ndarray:
+    r = np.asarray(rpm, dtype=float)
+    if r.ndim != 2 or r.shape[1] != vehicle.n_rotors:
+        raise ValueError(f"rpm must be (N, {vehicle.n_rotors}) for this vehicle, got shape {r.shape}")
+    return r
+
+
+def rotor_forces_n(vehicle: Vehicle, rpm: np.ndarray) -> np.ndarray:
+    """Rotor thrusts f_i = a r^2 + b r + c, thesis (2.7).
+
+    Parameters
+    ----------
+    vehicle : the nominal vehicle
+    rpm : (N, n) rotor speeds, RPM
+
+    Returns
+    -------
+    (N, n) N
+    """
+    return vehicle.rotor_force_n(_rpm2d(vehicle, rpm))
+
+
+def thrust_torque(vehicle: Vehicle, rpm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Collective thrust and body torque through the mixer, thesis (2.9).
+
+    Parameters
+    ----------
+    vehicle : the nominal vehicle
+    rpm : (N, n) rotor speeds, RPM
+
+    Returns
+    -------
+    thrust_n : (N,) N along body +z
+    torque_b_nm : (N, 3) N m, body FLU
+    """
+    w = rotor_forces_n(vehicle, rpm) @ vehicle.mixer.T
+    return w[:, 0], w[:, 1:]
+
+
+def nominal_specific_force_b(vehicle: Vehicle, rpm: np.ndarray) -> np.ndarray:
+    """Specific force the accelerometer at the CG should read: (T/m) e3.
+
+    Parameters
+    ----------
+    vehicle : the nominal vehicle
+    rpm : (N, n) rotor speeds, RPM
+
+    Returns
+    -------
+    (N, 3) m/s^2, body FLU
+    """
+    thrust, _ = thrust_torque(vehicle, rpm)
+    out = np.zeros((thrust.size, 3))
+    out[:, 2] = thrust / vehicle.mass_kg
+    return out
+
+
+def nominal_accel_w(vehicle: Vehicle, q_wb: np.ndarray, rpm: np.ndarray) -> np.ndarray:
+    """World acceleration a = (T/m) R e3 + g, thesis (2.6).
+
+    Parameters
+    ----------
+    vehicle : the nominal vehicle
+    q_wb : (N, 4) attitude, body to world
+    rpm : (N, n) rotor speeds, RPM
+
+    Returns
+    -------
+    (N, 3) m/s^2, world ENU
+    """
+    return rot.rotate(np.asarray(q_wb, dtype=float), nominal_specific_force_b(vehicle, rpm)) + GRAVITY_W_M_S2
+
+
+def nominal_ang_accel_b(vehicle: Vehicle, rate_b_rad_s: np.ndarray, rpm: np.ndarray) -> np.ndarray:
+    """Angular acceleration I^-1 (tau - w x I w), thesis (2.6) with (2.70) inverted.
+
+    Parameters
+    ----------
+    vehicle : the nominal vehicle
+    rate_b_rad_s : (N, 3) body rates, rad/s FLU
+    rpm : (N, n) rotor speeds, RPM
+
+    Returns
+    -------
+    (N, 3) rad/s^2, body FLU
+    """
+    w = np.asarray(rate_b_rad_s, dtype=float)
+    inertia = np.asarray(vehicle.inertia_kg_m2, dtype=float)
+    _, tau = thrust_torque(vehicle, rpm)
+    m = tau - np.cross(w, w @ inertia.T)
+    return np.linalg.solve(inertia, m.T).T
+
+
+def lag_rotor_rpm(t_s: np.ndarray, rpm_cmd: np.ndarray, time_constant_s: float) -> np.ndarray:
+    """Rotor speeds from commands through a first-order lag (the vehicle file's time_constant).
+
+    Each command is held until the next stamp (zero-order hold, as ESCs receive them) and the
+    rotor follows it exactly: r(t_k+1) = c_k + (r(t_k) - c_k) exp(-(t_k+1 - t_k) / tau).
+    The rotor starts at the first command.
+
+    Parameters
+    ----------
+    t_s : (N,) s, increasing
+    rpm_cmd : (N, n) commanded RPM
+    time_constant_s : tau >= 0 s (0 returns the commands)
+
+    Returns
+    -------
+    (N, n) rotor speeds, RPM, at the stamps (just before the command issued there takes effect)
+    """
+    c = np.asarray(rpm_cmd, dtype=float)
+    if time_constant_s < 0 or not math.isfinite(time_constant_s):
+        raise ValueError(f"time_constant_s must be a finite value >= 0, got {time_constant_s}")
+    if time_constant_s == 0.0 or len(c) < 2:
+        return c.copy()
+    from scipy.signal import lfilter
+
+    dt = np.diff(np.asarray(t_s, dtype=float))
+    k = np.exp(-dt / time_constant_s)
+    if np.ptp(dt) <= 1e-6 * float(np.median(dt)):
+        a = float(k[0])
+        # r[m+1] = a r[m] + (1 - a) c[m]
+        out = np.empty_like(c)
+        out[0] = c[0]
+        out[1:], _ = lfilter([1.0 - a], [1.0, -a], c[:-1], axis=0, zi=(a * c[0])[None, :])
+        return out
+    out = np.empty_like(c)
+    out[0] = c[0]
+    for m in range(len(dt)):
+        out[m + 1] = c[m] + (out[m] - c[m]) * k[m]
+    return out
