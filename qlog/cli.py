@@ -22,6 +22,9 @@ EXAMPLES = {
     "info": "qlog info hover.qlog      |  qlog info ../shared/data/real --json",
     "simulate": "qlog simulate --scenario figure8 --effect linear_drag:d=0.4,0.4,0.1 --seed 1 -o out/fig8",
     "demo": "qlog demo -o demo_out",
+    "fit": "qlog fit sample_logs/fast_figure8_drag/flight.qlog --vehicle sample_logs/fast_figure8_drag/vehicle.toml "
+           "--target accel --model ssgpr -o model.json --png fit.png",
+    "export": "qlog export model.json --c model_c/",
     "view": "qlog view sample_logs/hover/flight.bin --vehicle sample_logs/hover/vehicle.toml -o hover.rrd",
     "spectrogram": "qlog spectrogram sample_logs/hover/flight.bin --vehicle sample_logs/hover/vehicle.toml "
                    "--png hover_spectrogram.png",
@@ -118,19 +121,38 @@ def main(ctx: click.Context, debug: bool) -> None:
     ctx.ensure_object(dict)["debug"] = debug
 
 
-@main.command("import", epilog=f"\b\nExample:\n  {EXAMPLES['import']}")
-@click.argument("src", type=click.Path(exists=True, path_type=Path))
+def _parse_align(ctx: click.Context, param: click.Parameter, value: str) -> str | float:
+    if value in ("auto", "none", "clock"):
+        return value
+    try:
+        return float(value)
+    except ValueError:
+        raise click.BadParameter(f"{value!r}: expected auto, none, clock or an offset in seconds") from None
+
+
+align_option = click.option(
+    "--align", default="auto", show_default=True, callback=_parse_align,
+    help="Several sources: auto (by content: body rates, specific force, thrust), none, clock (shared clock), "
+         "or the offset in s of the later sources on the first one's clock.")
+
+
+@main.command("import", epilog=f"\b\nExample:\n  {EXAMPLES['import']}\n  qlog import fc.bin mocap.mcap "
+                             "--vehicle vehicle.toml -o merged.qlog")
+@click.argument("srcs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="Output NAME.qlog directory.")
+@align_option
 @source_options
 @common
-def import_cmd(src: Path, output: Path, vehicle: Path | None, gyro_scale: float | None,
-               accel_scale: float | None, mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
-    """Import a flight log into a normalized NAME.qlog flight."""
+def import_cmd(srcs: tuple[Path, ...], output: Path, align: str | float, vehicle: Path | None,
+               gyro_scale: float | None, accel_scale: float | None, mapping: dict[str, str], segment: int | None,
+               as_json: bool) -> None:
+    """Import flight logs (several recorders of one flight are merged and aligned) into NAME.qlog."""
     from .pipeline import import_flight
     from .render import info_text
 
-    result = import_flight(src, output, vehicle=vehicle, gyro_scale=gyro_scale, accel_scale=accel_scale,
-                           mapping=mapping, segment=segment, progress_label="import")
+    result = import_flight(list(srcs) if len(srcs) > 1 else srcs[0], output, vehicle=vehicle,
+                           gyro_scale=gyro_scale, accel_scale=accel_scale, mapping=mapping, segment=segment,
+                           progress_label="import", align=align)
     _emit(click.get_current_context(), result, info_text, as_json)
 
 
@@ -188,12 +210,12 @@ def simulate_cmd(scenario: str, output: Path, effects: tuple[str, ...], fmt: str
     _emit(click.get_current_context(), result, simulate_text, as_json)
 
 
-def _load(src: Path, vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
-          mapping: dict[str, str], segment: int | None):
-    from .io import load
+def _load(src: Path | tuple[Path, ...], vehicle: Path | None, gyro_scale: float | None,
+          accel_scale: float | None, mapping: dict[str, str], segment: int | None, align: str | float = "auto"):
+    from .pipeline import load_sources
 
-    return load(src, vehicle=vehicle, gyro_scale=gyro_scale, accel_scale=accel_scale, mapping=mapping,
-                segment=segment)
+    return load_sources(list(src) if isinstance(src, tuple) else src, vehicle, gyro_scale, accel_scale, mapping,
+                        segment, align)
 
 
 @main.command("spectrogram", epilog=f"\b\nExample:\n  {EXAMPLES['spectrogram']}")
@@ -254,6 +276,67 @@ def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: 
                    optimize=optimize, phase_budget_deg=phase_budget, export=export, out=output, source=str(src),
                    rerun=rerun)
     _emit(click.get_current_context(), result, notch_text, as_json)
+
+
+@main.command("fit", epilog=f"\b\nExample:\n  {EXAMPLES['fit']}\n  qlog fit other.qlog --vehicle v.toml --apply model.json")
+@click.argument("srcs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
+@click.option("--target", type=click.Choice(["accel", "angular"]), default="accel", show_default=True,
+              help="accel: thesis (4.64), m/s^2; angular: (5.11), rad/s^2.")
+@click.option("--model", type=click.Choice(["linear", "ssgpr"]), default="ssgpr", show_default=True)
+@click.option("--features", default="v", show_default=True,
+              help="Comma-separated inputs: p, v, v_b, yaw, uz, w, rpm, const.")
+@click.option("--n-features", type=click.IntRange(1, 2000), default=50, show_default=True,
+              help="SSGPR random frequencies.")
+@click.option("--optimize", is_flag=True, help="Maximise the SSGPR marginal likelihood (seeded restarts).")
+@click.option("--holdout", type=click.FloatRange(0.05, 0.9), default=0.3, show_default=True,
+              help="Time-blocked hold-out fraction (the last part of each flight).")
+@click.option("--apply", "apply_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="Evaluate this saved model on SRC instead of fitting.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None, help="model.json")
+@click.option("--png", type=click.Path(dir_okay=False, path_type=Path), default=None, help="PNG report.")
+@click.option("--rerun", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Add prediction vs measurement to this Rerun .rrd.")
+@align_option
+@source_options
+@common
+def fit_cmd(srcs: tuple[Path, ...], target: str, model: str, features: str, n_features: int, optimize: bool,
+            holdout: float, apply_path: Path | None, seed: int, output: Path | None, png: Path | None,
+            rerun: Path | None, align: str | float, vehicle: Path | None, gyro_scale: float | None,
+            accel_scale: float | None, mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
+    """Fit (or --apply) an acceleration / angular-acceleration disturbance model, validated on held-out data."""
+    from .modelling import apply, fit
+    from .render import fit_text
+    from .vehicle import load_vehicle
+
+    veh = load_vehicle(vehicle) if vehicle is not None else None
+    flights = [_load(s, vehicle, gyro_scale, accel_scale, mapping, segment) for s in srcs]
+    if apply_path is not None:
+        result = apply(apply_path, flights, veh)
+    else:
+        names = [f.strip() for f in features.split(",") if f.strip()]
+        try:
+            result = fit(flights, veh, target=target, model=model, features=names, n_features=n_features,
+                         optimize=optimize, holdout=holdout, out=output, png=png, rerun=rerun, seed=seed)
+        except ValueError as e:
+            raise click.UsageError(str(e)) from e
+    _emit(click.get_current_context(), result, fit_text, as_json)
+
+
+@main.command("export", epilog=f"\b\nExample:\n  {EXAMPLES['export']}")
+@click.argument("model", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--c", "c_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Folder for the C99 sources, header and golden test.")
+@click.option("--prefix", default="qlog_model", show_default=True, help="C identifier prefix.")
+@common
+def export_cmd(model: Path, c_dir: Path, prefix: str, as_json: bool) -> None:
+    """Export a fitted model.json as dependency-free C99 for onboard use."""
+    from .modelling import export_model
+
+    result = export_model(model, c_dir, prefix)
+    _emit(click.get_current_context(), result,
+          lambda d: f"wrote {len(d['files'])} files for {d['target'].get('name', 'the model')}: "
+                    + ", ".join(d["files"]), as_json)
 
 
 @main.command("view", epilog=f"\b\nExample:\n  {EXAMPLES['view']}\n  rerun hover.rrd   # open it in the viewer")

@@ -5,9 +5,10 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
 
 from .errors import QlogError, UnknownFormatError
+from .flight import Flight
 from .io import detect, load
 from .io.store import save_flight
 from .progress import terminal_progress
@@ -15,19 +16,39 @@ from .vehicle import load_vehicle
 from .summary import describe
 
 
-def import_flight(src: str | Path, output: str | Path, vehicle: str | Path | None = None,
+def load_sources(srcs: str | Path | Sequence[str | Path], vehicle: str | Path | None = None,
+                 gyro_scale: float | None = None, accel_scale: float | None = None,
+                 mapping: dict[str, str] | None = None, segment: int | None = None, align: str | float = "auto",
+                 progress_label: str | None = None) -> Flight:
+    """Import one source, or several recorders of one flight merged onto the primary's clock.
+
+    ``align``: "auto" (by content), "none", "clock" (absolute stamps share a clock) or an offset in s.
+    """
+    from .merge import merge_flights
+
+    srcs = [srcs] if isinstance(srcs, (str, Path)) else list(srcs)
+    extra = {"progress": terminal_progress(progress_label)} if progress_label else {}
+    flights = [load(s, vehicle=vehicle, gyro_scale=gyro_scale, accel_scale=accel_scale, mapping=mapping, **extra)
+               for s in srcs]
+    flight = flights[0] if len(flights) == 1 else merge_flights(flights, align=align)
+    if segment is not None:
+        from .segments import select_segment
+
+        flight = select_segment(flight, segment)
+    return flight
+
+
+def import_flight(src: str | Path | Sequence[str | Path], output: str | Path, vehicle: str | Path | None = None,
                   gyro_scale: float | None = None, accel_scale: float | None = None,
                   mapping: dict[str, str] | None = None, segment: int | None = None,
-                  progress_label: str | None = None) -> dict[str, Any]:
-    """Import ``src`` and save it as ``output`` (a NAME.qlog directory), atomically.
+                  progress_label: str | None = None, align: str | float = "auto") -> dict[str, Any]:
+    """Import ``src`` (one or several recorders of one flight) and save it as ``output``, atomically.
 
     Returns the :func:`qlog.summary.describe` dict of the saved flight, with ``output``.
     """
-    extra = {"progress": terminal_progress(progress_label)} if progress_label else {}
-    flight = load(src, vehicle=vehicle, gyro_scale=gyro_scale, accel_scale=accel_scale, mapping=mapping,
-                  segment=segment, **extra)
+    flight = load_sources(src, vehicle, gyro_scale, accel_scale, mapping, segment, align, progress_label)
     out = save_flight(flight, output)
-    d = describe(flight, str(src))
+    d = describe(flight, ", ".join(map(str, src)) if isinstance(src, (list, tuple)) else str(src))
     d["output"] = str(out)
     return d
 

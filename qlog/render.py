@@ -99,3 +99,29 @@ def view_text(d: dict[str, Any]) -> str:
     rows = d.get("entities") or {}
     return (f"wrote {d.get('path')} ({d.get('bytes', 0) / 1e6:.1f} MB, {len(rows)} entities); "
             f"open it with: rerun {d.get('path')}")
+
+
+def fit_text(d: dict[str, Any]) -> str:
+    if "flights" in d and "holdout" not in d:
+        a = d.get("all", {})
+        return (f"applied {d.get('model_file')} ({d.get('target')}, {d.get('model')}): RMS before "
+                f"{_vec(a.get('rms_before'))} -> after {_vec(a.get('rms_after'))}")
+    h, t = d["holdout"], d["train"]
+    lines = [f"{d['target']} disturbance, {d['model']} on {', '.join(d.get('features', []))} ({d.get('unit', '')}):",
+             f"  hold-out RMS {_vec(h['rms_before'])} -> {_vec(h['rms_after'])}",
+             f"  train    RMS {_vec(t['rms_before'])} -> {_vec(t['rms_after'])}  (train)"]
+    base = d.get("baselines") or {}
+    obs = base.get("observer")
+    if obs:
+        lines.append(f"  observer baseline: RMS error {_vec(obs.get('rms_error'))}, lag {_vec(obs.get('lag_ms'), 0)} ms; "
+                     f"model lag {_vec((base.get('model') or {}).get('lag_ms'), 0)} ms")
+    for k in ("model_file", "png", "rerun"):
+        if d.get(k):
+            lines.append(f"  {k}: {d[k]}")
+    return "\n".join(lines)
+
+
+def _vec(v: Any, nd: int = 3) -> str:
+    if v is None:
+        return "n/a"
+    return "[" + ", ".join("n/a" if x is None else f"{x:.{nd}f}" for x in v) + "]"
