@@ -48,6 +48,8 @@ def spectrogram_text(d: dict[str, Any]) -> str:
     lines = [f"spectrogram of {d['stream']} at {d['fs_hz']:.0f} Hz: {d['frames']} frames, "
              f"{d['resolution_hz']:.2f} Hz resolution"]
     li = d["lines"]
+    if d.get("rpm_estimate"):
+        lines.append(f"  {d['rpm_estimate']}")
     if not li["available"]:
         lines.append(f"  rotor lines unavailable because {li['unavailable']}")
     else:
@@ -71,6 +73,8 @@ def notch_text(d: dict[str, Any]) -> str:
     s = d["settings"]
     lines = [f"notch bank: {s['harmonics']} harmonics x {len(s.get('median_rpm') or [])} motors, Q {s['q']}, "
              f"{s['formula']} form, fs {s['fs_hz']:.0f} Hz, RPM from {d.get('motors_stream')} ({s.get('rpm_source')})"]
+    if d.get("rpm_estimate"):
+        lines.append(f"  {d['rpm_estimate']}")
     var = d["variance"]
     stages = [k for k in ("raw", "static", "dynamic") if k in var]
     lines.append("  variance     " + "".join(f"{k:>12}" for k in stages))

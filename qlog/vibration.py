@@ -20,6 +20,30 @@ def pick_motors(flight: Flight, motors: str = "motors") -> str:
     return motors
 
 
+def with_rotor_speeds(flight: Flight) -> Flight:
+    """The flight with rotor speeds: as logged, else estimated from the IMU spectrum (issue noted).
+
+    A flight with motor commands but no RPM gets the estimate of
+    :func:`qlog.signal.rotor_estimate.estimate_rotor_frequencies`; with no trackable lines the
+    flight is returned with only the estimator's Issue saying why.
+    """
+    if any(s.kind == "motors" and getattr(s, "rpm", None) is not None for s in flight.streams.values()):
+        return flight
+    m = flight.motors
+    if m is None or m.command_norm is None or flight.imu is None:
+        return flight
+    from .signal.rotor_estimate import estimate_rotor_frequencies, with_estimated_motors
+
+    return with_estimated_motors(flight, estimate_rotor_frequencies(flight))
+
+
+def _rpm_note(flight: Flight) -> str | None:
+    for i in flight.meta.issues:
+        if i.kind in ("rpm_estimated", "rpm_estimate"):
+            return i.message
+    return None
+
+
 def spectrogram(flight: Flight, axes: Sequence[str] | None = None, harmonics: int = 6,
                 window_s: float | None = None, png: str | Path | None = None,
                 stream: str = "imu", rerun: str | Path | None = None) -> dict[str, Any]:
@@ -27,10 +51,13 @@ def spectrogram(flight: Flight, axes: Sequence[str] | None = None, harmonics: in
 
     Rotor lines come from the first motors stream with RPM; the report says which.
     """
+    flight = with_rotor_speeds(flight)
     motors = pick_motors(flight)
     res = compute_spectrogram(flight, tuple(axes) if axes else None, harmonics, window_s, stream=stream,
                               motors=motors)
     out = score_spectrogram(res)
+    if _rpm_note(flight):
+        out["rpm_estimate"] = _rpm_note(flight)
     if png is not None:
         from .viz.spectrogram_png import write_spectrogram_png
 
@@ -78,12 +105,15 @@ def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px
     from .export import exporter
     from .signal.notch_eval import notch_report
 
+    flight = with_rotor_speeds(flight)
     motors = pick_motors(flight)
     if motors != "motors":
         flight = flight.with_streams(motors=flight.streams[motors])
     report = notch_report(flight, q=q, harmonics=harmonics, formula=formula, rpm_smoothing_s=rpm_smoothing_s,
                           mode=mode, optimize=optimize, phase_budget_deg=phase_budget_deg)
     report["motors_stream"] = motors
+    if _rpm_note(flight):
+        report["rpm_estimate"] = _rpm_note(flight)
     if export is not None:
         if out is None:
             raise ValueError("--export needs -o OUT")
