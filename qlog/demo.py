@@ -125,13 +125,17 @@ def run_demo(output: str | Path, samples: str | Path | None = None,
         hidden = ", ".join(s["truth"].get("effects", {})) or "nothing"
         st.add(f"import {s['name']}", f"{d['format']} {d['status']}, {d['duration_s']:.1f} s: {rates}; "
                f"{len(d['issues'])} issue(s); hides {hidden}", [out / f"{s['name']}.qlog"])
-    first = next((n for n, (_, f) in flights.items() if f.motors is not None and f.imu is not None), None)
+    with_rotors = [n for n, (_, f) in flights.items() if f.motors is not None and f.imu is not None]
+    first = max(with_rotors, key=lambda n: flights[n][1].imu.rate_hz, default=None)
     if first is not None:
         s, flight = flights[first]
         view = view_flight(flight, rrd, vehicle=s["vehicle"])
         st.add(f"view {first}", f"Rerun recording with {len(view.get('entities') or {})} entities; "
                f"open it with: rerun {rrd}", [rrd])
         _vibration(st, first, flight, rrd)
+    for name, (s, flight) in flights.items():
+        if flight.odometry is not None and flight.motors is not None and s["vehicle"] is not None:
+            _fit(st, name, flight, s["vehicle"], rrd)
     for step in extra_steps:
         step(st, flights, rrd)
     real = find_real(REAL_DEMO_LOG)
@@ -142,6 +146,30 @@ def run_demo(output: str | Path, samples: str | Path | None = None,
     result = {"output": str(out), "samples": str(root), "steps": st.steps}
     _write_json(out / "demo.json", result)
     return result
+
+
+def _fit(st: _Steps, name: str, flight, vehicle_path: Path, rrd: Path) -> None:
+    from .modelling import export_model, fit
+    from .vehicle import load_vehicle
+
+    out = st.out
+    veh = load_vehicle(vehicle_path)
+    files = []
+    for model in ("linear", "ssgpr"):
+        d = fit([flight], veh, target="accel", model=model, out=out / f"{name}.{model}.model.json",
+                png=out / f"{name}.{model}.fit.png", rerun=rrd if model == "ssgpr" else None,
+                optimize=model == "ssgpr")
+        files += [d["model_file"], d["png"]]
+        h = d["holdout"]
+        st.add(f"fit {name} ({model})", f"acceleration disturbance, hold-out RMS "
+               f"{_fmt3(h['rms_before'])} -> {_fmt3(h['rms_after'])} m/s^2", [d["model_file"], d["png"]])
+    c = export_model(out / f"{name}.ssgpr.model.json", out / f"{name}_model_c")
+    st.add(f"export {name}", f"C99 model with Jacobian, Hessian-vector products and ISSGPR update: "
+           f"{len(c['files'])} files", c["files"])
+
+
+def _fmt3(v) -> str:
+    return "[" + ", ".join(f"{x:.3f}" for x in v) + "]"
 
 
 def _real_log(st: _Steps, path: Path) -> None:

@@ -27,7 +27,7 @@ def describe(flight: Flight, path: str = "") -> dict[str, Any]:
         }
     return {
         "path": path, "name": flight.meta.name, "format": rep.get("format") or
-        (flight.meta.sources[0].format if flight.meta.sources else ""),
+        (flight.meta.sources[0].format if flight.meta.sources else "qlog flight"),
         "status": rep.get("status", "complete"), "duration_s": round(t1 - t0, 6), "t0_ns": flight.meta.t0_ns,
         "clock": flight.meta.clock, "sources": [s.to_dict() for s in flight.meta.sources],
         "vehicle": flight.meta.vehicle, "streams": streams, "segments": [list(s) for s in flight.meta.segments],
