@@ -1,0 +1,271 @@
+"""ROS 1 bags and ROS 2 bags (sqlite3, mcap storage): round trips, recovery of damaged bags, real bags."""
+
+from __future__ import annotations
+
+import shutil
+import sqlite3
+import struct
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ros_fixtures import assert_matches, small_flight
+
+from qlog.errors import FormatError, QlogError
+from qlog.io import ImportOptions, detect, load, rosbag, rosbag2
+from qlog.sim.ros_writers import write_rosbag1, write_rosbag2
+
+
+@pytest.fixture(scope="module")
+def sim():
+    from qlog.sim import simulate
+
+    return simulate("figure8", duration_s=5, seed=1)
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_rosbag2_equals_simulator_truth(sim, tmp_path: Path, storage: str) -> None:
+    truth = sim.flight
+    p = write_rosbag2(truth, tmp_path / "bag", storage=storage)
+    assert rosbag2.detect(p) and not rosbag.detect(p)
+    f = load(p, format="rosbag2")
+    assert f.meta.t0_ns == truth.meta.t0_ns
+    assert_matches(f, truth)
+    assert f.imu.attrs["frame_id"] == "imu_link" and f.odometry.attrs["child_frame_id"] == "base_link"
+    assert f.motors.attrs["rpm_source"] == "commanded"
+    assert f.odometry.attrs["vel_derived"] is False
+    rep = f.meta.report
+    assert rep["status"] == "complete" and rep["format"] == "rosbag2"
+    assert rep["time_source"] == "imu: header.stamp; odometry: header.stamp; motors: header.stamp"
+    assert f.meta.params["topics"]["/imu"] == "sensor_msgs/msg/Imu"
+    assert abs(f.imu.rate_hz - 2000.0) < 1e-6 and abs(f.odometry.rate_hz - 100.0) < 1e-6
+
+
+def test_rosbag1_equals_simulator_truth(sim, tmp_path: Path) -> None:
+    truth = sim.flight
+    p = write_rosbag1(truth, tmp_path / "f.bag", compression="lz4")
+    assert rosbag.detect(p)
+    f = load(p, format="rosbag1")
+    assert_matches(f, truth)
+    rep = f.meta.report
+    assert rep["status"] == "complete" and "indexed" in rep["layout"] and "lz4" in rep["layout"]
+    assert rep["records_read"] == sum(
+        len(s) for k, s in truth.streams.items() if k in ("imu", "odometry", "motors")
+    )
+
+
+def test_rosbag1_mocap_pose_gives_derived_velocity(tmp_path: Path) -> None:
+    truth = small_flight(odom_hz=120.0, duration_s=3.0)
+    p = write_rosbag1(truth, tmp_path / "m.bag", topics={"odometry": None, "pose": "/vicon/quad/pose"})
+    f = load(p, format="rosbag1")
+    o = f.odometry
+    assert o.attrs["topic"] == "/vicon/quad/pose" and o.attrs["vel_derived"] and o.attrs["rate_derived"]
+    assert np.allclose(o.pos_w_m, truth.odometry.pos_w_m)
+    inner = slice(5, -5)
+    assert np.allclose(o.vel_w_m_s[inner], truth.odometry.vel_w_m_s[inner], atol=2e-4)
+    expected_rate = _body_rates(truth.odometry.t_s, truth.odometry.q_wb)
+    assert np.allclose(o.rate_b_rad_s[inner], expected_rate[inner], atol=1e-3)
+
+
+def _body_rates(t, q):
+    from qlog import rotations as rot
+
+    dq = rot.multiply(rot.conjugate(q[:-1]), q[1:])
+    w = rot.log(dq) / np.diff(t)[:, None]
+    mid = 0.5 * (w[1:] + w[:-1])
+    return np.concatenate([w[:1], mid, w[-1:]])
+
+
+def _cut_index(path: Path) -> int:
+    """Where a rosbags-written bag's index section (connections + chunk infos) starts."""
+    with open(path, "rb") as f:
+        f.seek(len(rosbag.MAGIC))
+        (hlen,) = struct.unpack("<I", f.read(4))
+        header = f.read(hlen)
+    i = header.index(b"index_pos=") + len(b"index_pos=")
+    return struct.unpack("<Q", header[i : i + 8])[0]
+
+
+def test_rosbag1_without_index_is_recovered_by_scanning(tmp_path: Path) -> None:
+    truth = small_flight()
+    p = write_rosbag1(truth, tmp_path / "f.bag")
+    data = p.read_bytes()
+    cut = tmp_path / "killed.bag"
+    cut.write_bytes(data[: _cut_index(p)])  # recording killed: no index, header still says where
+    f = load(cut, format="rosbag1")
+    assert_matches(f, truth)
+    rep = f.meta.report
+    assert "scanned without index" in rep["layout"]
+    assert any("rosbag reindex" in n for n in rep["notes"])
+    zero = bytearray(data)  # an unindexed bag: index_pos 0 in the bag header
+    i = data.index(b"index_pos=") + len(b"index_pos=")
+    zero[i : i + 8] = bytes(8)
+    z = tmp_path / "zero.bag"
+    z.write_bytes(bytes(zero[: _cut_index(p)]))
+    assert_matches(load(z, format="rosbag1"), truth)
+
+
+def test_rosbag1_truncated_inside_a_chunk_keeps_the_complete_chunks(tmp_path: Path) -> None:
+    truth = small_flight(duration_s=6.0)
+    p = write_rosbag1(truth, tmp_path / "f.bag", chunk_size=1 << 16)
+    data = p.read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: int(0.6 * len(data))])
+    f = load(cut, format="rosbag1")
+    rep = f.meta.report
+    assert rep["status"] == "truncated" and rep["truncated_tail_bytes"] > 0
+    n = len(f.imu)
+    assert 0 < n < len(truth.imu)
+    assert np.array_equal(f.imu.gyro_b_rad_s, truth.imu.gyro_b_rad_s[:n])
+    assert any(i.kind == "truncated" for i in f.meta.issues)
+
+
+def test_rosbag1_corrupted_chunk_is_skipped_with_a_report(tmp_path: Path) -> None:
+    truth = small_flight(duration_s=4.0)
+    p = write_rosbag1(truth, tmp_path / "f.bag", compression="bz2", chunk_size=1 << 16)
+    data = bytearray(p.read_bytes())
+    starts = [m for m in range(len(data)) if data.startswith(b"BZh9", m)]
+    assert len(starts) >= 3
+    mid = starts[1] + 200
+    data[mid : mid + 64] = bytes(64)
+    bad = tmp_path / "bad.bag"
+    bad.write_bytes(bytes(data))
+    f = load(bad, format="rosbag1")
+    rep = f.meta.report
+    assert rep["status"] == "malformed" and rep["skipped_reasons"].get("damaged chunk") == 1
+    assert len(rep["lost_bytes"]) == 1 and "decompression failed" in rep["lost_bytes"][0]["reason"]
+    assert 0 < len(f.imu) < len(truth.imu)
+    kept = np.isin(np.round(truth.imu.t_s * 1e9), np.round(f.imu.t_s * 1e9))
+    assert kept[0] and kept[-1] and not kept.all()
+
+
+def test_rosbag1_garbage_is_a_format_error(tmp_path: Path) -> None:
+    p = tmp_path / "x.bag"
+    p.write_bytes(b"#ROSBAG V1.2\n" + bytes(100))
+    assert not rosbag.detect(p)
+    with pytest.raises(FormatError):
+        rosbag.read(p, ImportOptions())
+
+
+def test_rosbag2_bare_db3_and_missing_storage(tmp_path: Path) -> None:
+    truth = small_flight()
+    p = write_rosbag2(truth, tmp_path / "bag")
+    db = next(p.glob("*.db3"))
+    assert rosbag2.detect(db)
+    assert_matches(load(db, format="rosbag2"), truth)
+    db.unlink()
+    with pytest.raises(FormatError, match="missing"):
+        load(p, format="rosbag2")
+
+
+def test_rosbag2_with_message_compression_reads_through_rosbags(tmp_path: Path) -> None:
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, Writer
+
+    from qlog.io.ros_msgs import base_typestore
+    from qlog.sim.ros_writers import messages
+
+    truth = small_flight()
+    ts = base_typestore("humble")
+    p = tmp_path / "zbag"
+    w = Writer(p, version=9)
+    w.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+    conns = {}
+    with w:
+        for topic, msgtype, lt, msg in messages(truth, False):
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, msgtype, typestore=ts)
+            w.write(conns[topic], lt, ts.serialize_cdr(msg, msgtype))
+    f = load(p, format="rosbag2")
+    assert_matches(f, truth)
+    assert "message compression" in f.meta.report["layout"]
+
+
+def test_rosbag2_unreadable_database_is_a_format_error(tmp_path: Path) -> None:
+    truth = small_flight()
+    p = write_rosbag2(truth, tmp_path / "bag")
+    db = next(p.glob("*.db3"))
+    db.write_bytes(db.read_bytes()[:100] + bytes(5000))
+    with pytest.raises(QlogError):
+        load(p, format="rosbag2")
+
+
+def test_rosbag2_without_definitions_uses_the_distro_store(tmp_path: Path) -> None:
+    truth = small_flight()
+    p = write_rosbag2(truth, tmp_path / "bag", topics={"motors": None})
+    db = next(p.glob("*.db3"))
+    con = sqlite3.connect(db)
+    con.execute("DELETE FROM message_definitions")
+    con.commit()
+    con.close()
+    f = load(p, format="rosbag2")
+    assert_matches(f, truth, names=("imu", "odometry"))
+
+
+# real bags ------------------------------------------------------------------------------------
+
+
+def test_real_jay_rosbag1(real) -> None:
+    p = real("rosbag1/asl_jay_mavros_imu_attsetpoint_2017-04-10-10-09-32.bag")
+    assert detect(p) == "rosbag1"
+    f = load(p)
+    assert set(f.streams) == {"imu"}
+    imu = f.imu
+    assert len(imu) == 4982 and abs(imu.duration_s - 49.5) < 0.05
+    assert abs((len(imu) - 1) / imu.duration_s - 100.6) < 0.5  # 100 Hz (jittery header stamps)
+    assert imu.attrs["topic"] == "/jay/mavros/imu/data" and imu.attrs["frame_id"] == "fcu"
+    assert 0.5 < float(np.std(imu.gyro_b_rad_s)) < 1.2  # aggressive excitation
+    assert abs(float(np.median(imu.accel_b_m_s2[:, 2])) - 9.8) < 1.0  # FLU: +g at rest
+    rep = f.meta.report
+    assert rep["status"] == "complete" and rep["records_read"] == 6896 and rep["records_kept"] == 4982
+    assert rep["time_source"] == "imu: header.stamp"
+    assert any("setpoint" in n for n in rep["notes"])  # the attitude setpoint is not odometry
+    assert (
+        f.meta.params["topics"]["/jay/mavros/setpoint_attitude/attitude"] == "geometry_msgs/msg/PoseStamped"
+    )
+    assert "odometry" in rep["unavailable"] and "motors" in rep["unavailable"]
+
+
+def test_real_rosbag2_sqlite_without_definitions(real) -> None:
+    p = real("rosbag2/rosbag2_test")
+    assert detect(p) == "rosbag2"
+    f = load(p)
+    assert set(f.streams) == {"imu", "odometry"}
+    for s in (f.imu, f.odometry):
+        assert len(s) == 1565 and abs(s.rate_hz - 25.0) < 0.1 and abs(s.duration_s - 62.56) < 0.05
+    assert f.imu.attrs["frame_id"] == "hello_world"
+    assert f.odometry.attrs["vel_derived"] is True and f.odometry.attrs["topic"] == "/pose"
+    assert f.meta.params["ros_distro"] == "foxy" and f.meta.report["status"] == "complete"
+
+
+def test_real_rosbag2_cdr_test_has_no_mappable_topic(real) -> None:
+    for rel in ("rosbag2/rosbag2_cdr_test_sqlite3", "mcap/rosbag2_cdr_test_mcap"):
+        p = real(rel)
+        assert detect(p) == "rosbag2"
+        f = load(p)
+        assert f.streams == {}
+        assert f.meta.params["topics"] == {
+            "/test_topic": "test_msgs/msg/BasicTypes",
+            "/array_topic": "test_msgs/msg/Arrays",
+        }
+        rep = f.meta.report
+        assert rep["records_read"] == 7 and set(rep["unavailable"]) == {"imu", "odometry", "motors"}
+        from qlog.errors import MissingDataError
+        from qlog.require import require_stream
+
+        with pytest.raises(MissingDataError, match="test_msgs/msg/BasicTypes"):
+            require_stream(f, "imu")
+
+
+def test_real_rosbag2_copy_is_detected_by_content(real, tmp_path: Path) -> None:
+    src = real("rosbag2/rosbag2_cdr_test_sqlite3")
+    dst = tmp_path / "renamed_without_suffix"
+    shutil.copytree(src, dst)
+    (dst / "cdr_test_0.db3").rename(dst / "storage")
+    meta = (dst / "metadata.yaml").read_text().replace("cdr_test_0.db3", "storage")
+    (dst / "metadata.yaml").write_text(meta)
+    assert detect(dst) == "rosbag2"
+    assert detect(dst / "storage") == "rosbag2"
+    assert load(dst).meta.report["records_read"] == 7
