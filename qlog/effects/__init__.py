@@ -1,9 +1,13 @@
 """The catalog of physical effects (public API: names and parameter conventions).
 
 ``EFFECTS`` maps an effect name to its :class:`EffectSpec`: parameters with
-shapes, units and sign constraints, and the physics it adds to the truth
-(implemented by the simulator, :mod:`qlog.sim.dynamics`, and fitted by the
-gap workflow). Physics (R = R_wb, v world velocity, v_b = R^T v):
+shapes, units and sign constraints, the channels its physics touches, and the
+hooks the gap workflow (:mod:`qlog.gap`) uses to fit it: bounds, the value that
+means "no effect", the resolution below which a parameter does not matter, and
+the manoeuvre that reveals it. The physics is written once per family in the
+modules below (loaded lazily through :attr:`EffectSpec.family`) and is the same
+physics the simulator (:mod:`qlog.sim.dynamics`) gives the truth.
+Physics (R = R_wb, v world velocity, v_b = R^T v, w body rate):
 
 =============== ================================ ==============================================
 name            parameters                       effect on the truth
@@ -19,12 +23,23 @@ torque_bias     torque = [tx, ty, tz] N m        constant body torque
 imu_offset      position = [x, y, z] m           f_imu = f_cg + dw/dt x r + w x (w x r)
 time_offset     delay s                          odometry stamps late by delay
 =============== ================================ ==============================================
+
+Channels (:mod:`qlog.gap.residuals`): ``translational`` world acceleration from
+odometry, ``specific_force`` the accelerometer (body), ``rotational`` body angular
+acceleration from the gyro.
+
+Families: drag (linear_drag, quadratic_drag), bias (force_bias, torque_bias),
+rotor (thrust_scale, motor_lag, rotor_inertia), inertia (inertia_error),
+imu (imu_offset), timing (time_offset).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Mapping
+import importlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import ModuleType
+from typing import Any
 
 import numpy as np
 
@@ -41,37 +56,87 @@ class ParamSpec:
 
 @dataclass(frozen=True)
 class EffectSpec:
-    """A catalog entry: name, parameters and which channels its physics touches."""
+    """A catalog entry: name, parameters, the channels its physics touches and its fit hooks.
+
+    Attributes
+    ----------
+    name, description : str
+    params : parameter name -> :class:`ParamSpec`
+    channels : channels whose prediction the effect changes
+    family : module of :mod:`qlog.effects` holding its physics (see :attr:`module`)
+    null : parameter -> value meaning "no effect" (None: the vehicle's own value, e.g. its time_constant)
+    bounds : parameter -> (low, high) physical search range, per component
+    resolution : parameter -> size below which a component is physically irrelevant; a
+        component whose 95% interval is wider than this is not identifiable from the flight
+    reveal : the manoeuvre that excites the effect (reported when a flight does not)
+    """
 
     name: str
     params: Mapping[str, ParamSpec]
     channels: tuple[str, ...]
     description: str
+    family: str = ""
+    null: Mapping[str, float | None] = field(default_factory=dict)
+    bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    resolution: Mapping[str, float] = field(default_factory=dict)
+    reveal: str = ""
 
+    @property
+    def module(self) -> ModuleType:
+        """The family module (imported on first use): its physics and regressors."""
+        return importlib.import_module(f"{__name__}.{self.family}")
+
+    @property
+    def size(self) -> int:
+        """Total number of scalar parameter components."""
+        return sum(p.size for p in self.params.values())
+
+
+_T, _S, _R = ("translational",), ("specific_force",), ("rotational",)
 
 EFFECTS: dict[str, EffectSpec] = {
     e.name: e
     for e in (
-        EffectSpec("linear_drag", {"d": ParamSpec(3, "1/s", nonnegative=True)}, ("translational",),
-                   "body-frame rotor drag proportional to velocity"),
-        EffectSpec("quadratic_drag", {"c": ParamSpec(3, "1/m", nonnegative=True)}, ("translational",),
-                   "body-frame aerodynamic drag quadratic in velocity"),
-        EffectSpec("force_bias", {"accel": ParamSpec(3, "m/s^2")}, ("translational",),
-                   "constant world-frame acceleration (wind, tether)"),
-        EffectSpec("thrust_scale", {"scale": ParamSpec(1, "1", positive=True)}, ("translational", "rotational"),
-                   "every rotor force multiplied by scale (mass or thrust-curve error)"),
-        EffectSpec("motor_lag", {"tau": ParamSpec(1, "s", nonnegative=True)}, ("translational", "rotational"),
-                   "rotors follow commands with a first-order lag"),
-        EffectSpec("rotor_inertia", {"inertia": ParamSpec(1, "kg m^2", nonnegative=True)}, ("rotational",),
-                   "rotor angular momentum, thesis (5.3)-(5.5)"),
-        EffectSpec("inertia_error", {"scale": ParamSpec(3, "1", positive=True)}, ("rotational",),
-                   "true inertia = scale * nominal inertia"),
-        EffectSpec("torque_bias", {"torque": ParamSpec(3, "N m")}, ("rotational",),
-                   "constant body torque (CG offset, bent motor)"),
-        EffectSpec("imu_offset", {"position": ParamSpec(3, "m")}, ("specific_force",),
-                   "accelerometer away from the CG"),
-        EffectSpec("time_offset", {"delay": ParamSpec(1, "s")}, ("translational",),
-                   "odometry stamps late relative to the IMU"),
+        EffectSpec("linear_drag", {"d": ParamSpec(3, "1/s", nonnegative=True)}, _T + _S,
+                   "body-frame rotor drag proportional to velocity", family="drag",
+                   null={"d": 0.0}, bounds={"d": (0.0, 5.0)}, resolution={"d": 0.05},
+                   reveal="fly at >= 2 m/s along each body axis (z: climb and descend)"),
+        EffectSpec("quadratic_drag", {"c": ParamSpec(3, "1/m", nonnegative=True)}, _T + _S,
+                   "body-frame aerodynamic drag quadratic in velocity", family="drag",
+                   null={"c": 0.0}, bounds={"c": (0.0, 5.0)}, resolution={"c": 0.02},
+                   reveal="fly faster than 5 m/s, at varying speeds, along each body axis"),
+        EffectSpec("force_bias", {"accel": ParamSpec(3, "m/s^2")}, _T + _S,
+                   "constant world-frame acceleration (wind, tether)", family="bias",
+                   null={"accel": 0.0}, bounds={"accel": (-20.0, 20.0)}, resolution={"accel": 0.05},
+                   reveal="any flight with odometry; z: vary thrust (climbs) to separate it from thrust_scale"),
+        EffectSpec("thrust_scale", {"scale": ParamSpec(1, "1", positive=True)}, _T + _S + _R,
+                   "every rotor force multiplied by scale (mass or thrust-curve error)", family="rotor",
+                   null={"scale": 1.0}, bounds={"scale": (0.5, 2.0)}, resolution={"scale": 0.02},
+                   reveal="vary thrust (climbs, descents) and command torques"),
+        EffectSpec("motor_lag", {"tau": ParamSpec(1, "s", nonnegative=True)}, _T + _S + _R,
+                   "rotors follow commands with a first-order lag", family="rotor",
+                   null={"tau": None}, bounds={"tau": (0.0, 0.3)}, resolution={"tau": 0.005},
+                   reveal="rapid rotor speed changes: yaw steps, aggressive attitude or thrust steps"),
+        EffectSpec("rotor_inertia", {"inertia": ParamSpec(1, "kg m^2", nonnegative=True)}, _R,
+                   "rotor angular momentum, thesis (5.3)-(5.5)", family="rotor",
+                   null={"inertia": 0.0}, bounds={"inertia": (0.0, 1e-3)}, resolution={"inertia": 5e-6},
+                   reveal="yaw steps or other rapid changes of the rotors' net spin"),
+        EffectSpec("inertia_error", {"scale": ParamSpec(3, "1", positive=True)}, _R,
+                   "true inertia = scale * nominal inertia", family="inertia",
+                   null={"scale": 1.0}, bounds={"scale": (0.5, 2.0)}, resolution={"scale": 0.05},
+                   reveal="angular accelerations about every axis: attitude and yaw steps"),
+        EffectSpec("torque_bias", {"torque": ParamSpec(3, "N m")}, _R,
+                   "constant body torque (CG offset, bent motor)", family="bias",
+                   null={"torque": 0.0}, bounds={"torque": (-0.5, 0.5)}, resolution={"torque": 0.001},
+                   reveal="any flight with gyro and rotor speeds (hover suffices)"),
+        EffectSpec("imu_offset", {"position": ParamSpec(3, "m")}, _S,
+                   "accelerometer away from the CG", family="imu",
+                   null={"position": 0.0}, bounds={"position": (-0.5, 0.5)}, resolution={"position": 0.01},
+                   reveal="body rates and angular accelerations about every axis"),
+        EffectSpec("time_offset", {"delay": ParamSpec(1, "s")}, _T,
+                   "odometry stamps late relative to the IMU", family="timing",
+                   null={"delay": 0.0}, bounds={"delay": (-0.2, 0.2)}, resolution={"delay": 0.005},
+                   reveal="rapid thrust changes with odometry: climbs, dashes, stops"),
     )
 }
 
@@ -93,7 +158,7 @@ def validate_effect(name: str, params: Mapping[str, Any]) -> dict[str, Any]:
         raise ValueError(f"parameters of {name} must be a table, got {params!r}")
     unknown = set(params) - set(spec.params)
     if unknown:
-        raise ValueError(f"{name} has no parameter {sorted(unknown)[0]!r}; expected {', '.join(spec.params)}")
+        raise ValueError(f"{name} has no parameter {min(unknown)!r}; expected {', '.join(spec.params)}")
     out: dict[str, Any] = {}
     for pname, ps in spec.params.items():
         if pname not in params:

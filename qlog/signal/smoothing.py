@@ -53,7 +53,7 @@ def resample(t_src: np.ndarray, x: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
 
 
 def _window_samples(window_s: float, dt: float, polyorder: int, n: int) -> int:
-    w = int(round(window_s / dt))
+    w = round(window_s / dt)
     w = max(w, polyorder + 2)
     w += 1 - w % 2
     if w > n:
