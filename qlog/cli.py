@@ -25,6 +25,8 @@ EXAMPLES = {
     "fit": "qlog fit sample_logs/fast_figure8_drag/flight.qlog --vehicle sample_logs/fast_figure8_drag/vehicle.toml "
            "--target accel --model ssgpr -o model.json --png fit.png",
     "export": "qlog export model.json --c model_c/",
+    "gap": "qlog gap sample_logs/figure8_drag/flight.qlog --vehicle sample_logs/figure8_drag/vehicle.toml "
+           "-o gap_out --png",
     "view": "qlog view sample_logs/hover/flight.bin --vehicle sample_logs/hover/vehicle.toml -o hover.rrd",
     "spectrogram": "qlog spectrogram sample_logs/hover/flight.bin --vehicle sample_logs/hover/vehicle.toml "
                    "--png hover_spectrogram.png",
@@ -337,6 +339,39 @@ def export_cmd(model: Path, c_dir: Path, prefix: str, as_json: bool) -> None:
     _emit(click.get_current_context(), result,
           lambda d: f"wrote {len(d['files'])} files for {d['target'].get('name', 'the model')}: "
                     + ", ".join(d["files"]), as_json)
+
+
+@main.command("gap", epilog=f"\b\nExample:\n  {EXAMPLES['gap']}")
+@click.argument("srcs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
+@click.option("--max-effects", type=click.IntRange(0, 10), default=3, show_default=True)
+@click.option("--holdout", type=click.FloatRange(0.1, 0.6), default=0.3, show_default=True,
+              help="Share of the flight held out (time blocks).")
+@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder for vehicle.fitted.toml (and PNGs).")
+@click.option("--png", is_flag=True, help="Write residual, open-loop drift and ladder figures into -o.")
+@click.option("--rerun", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Add the residuals before/after and the named effects to this Rerun .rrd.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@align_option
+@source_options
+@common
+def gap_cmd(srcs: tuple[Path, ...], max_effects: int, holdout: float, output: Path | None, png: bool,
+            rerun: Path | None, seed: int, align: str | float, vehicle: Path | None, gyro_scale: float | None,
+            accel_scale: float | None, mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
+    """What is my simulator missing? Name the missing physical effect, fit it, show the gap shrink on held-out data."""
+    from .modelling import gap
+    from .render import gap_text
+    from .vehicle import load_vehicle
+
+    if vehicle is None:
+        raise click.UsageError("qlog gap needs --vehicle (the nominal model)")
+    if png and output is None:
+        raise click.UsageError("--png needs -o OUTDIR")
+    veh = load_vehicle(vehicle)
+    flight = _load(srcs if len(srcs) > 1 else srcs[0], vehicle, gyro_scale, accel_scale, mapping, segment, align)
+    result = gap(flight, veh, max_effects=max_effects, holdout=holdout, out_dir=output, png=png, rerun=rerun,
+                 seed=seed)
+    _emit(click.get_current_context(), result, gap_text, as_json)
 
 
 @main.command("view", epilog=f"\b\nExample:\n  {EXAMPLES['view']}\n  rerun hover.rrd   # open it in the viewer")

@@ -136,6 +136,9 @@ def run_demo(output: str | Path, samples: str | Path | None = None,
     for name, (s, flight) in flights.items():
         if flight.odometry is not None and flight.motors is not None and s["vehicle"] is not None:
             _fit(st, name, flight, s["vehicle"], rrd)
+    for name, (s, flight) in flights.items():
+        if s["truth"].get("effects") and s["vehicle"] is not None:
+            _gap(st, name, flight, s, rrd)
     for step in extra_steps:
         step(st, flights, rrd)
     real = find_real(REAL_DEMO_LOG)
@@ -166,6 +169,20 @@ def _fit(st: _Steps, name: str, flight, vehicle_path: Path, rrd: Path) -> None:
     c = export_model(out / f"{name}.ssgpr.model.json", out / f"{name}_model_c")
     st.add(f"export {name}", f"C99 model with Jacobian, Hessian-vector products and ISSGPR update: "
            f"{len(c['files'])} files", c["files"])
+
+
+def _gap(st: _Steps, name: str, flight, sample: dict[str, Any], rrd: Path) -> None:
+    from .modelling import gap
+    from .vehicle import load_vehicle
+
+    out = st.out / f"{name}.gap"
+    d = gap(flight, load_vehicle(sample["vehicle"]), out_dir=out, png=True, rerun=rrd)
+    _write_json(st.out / f"{name}.gap.json", d)
+    named = "; ".join(f"{e['name']} {e['parameters']} (held-out gap {e['gap_before']:.3g} -> {e['gap_after']:.3g})"
+                      for e in d["effects"]) or "nothing"
+    truth = ", ".join(f"{k} {v}" for k, v in sample["truth"]["effects"].items())
+    st.add(f"gap {name}", f"named: {named}; truth: {truth}",
+           [st.out / f"{name}.gap.json", d.get("vehicle_fitted")] + list(d.get("png", [])))
 
 
 def _fmt3(v) -> str:

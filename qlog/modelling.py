@@ -51,3 +51,30 @@ def export_model(model_path: str | Path, c_dir: str | Path | None = None, prefix
     loaded = load_model(model_path)
     files = export_c(loaded, c_dir, prefix=prefix) if c_dir is not None else []
     return {"model_file": str(model_path), "target": dict(loaded.target), "files": [str(f) for f in files]}
+
+
+def gap(flight: Flight, vehicle: Vehicle, max_effects: int = 3, holdout: float = 0.3,
+        out_dir: str | Path | None = None, png: bool = False, rerun: str | Path | None = None,
+        seed: int = 0) -> dict[str, Any]:
+    """``qlog gap``: name the missing effects, fit them, write vehicle.fitted.toml; held-out evidence."""
+    from .gap import run_gap
+
+    rep = run_gap(flight, vehicle, max_effects=max_effects, holdout=holdout, out_dir=out_dir, png=png, seed=seed)
+    d = rep.to_dict()
+    if rerun is not None:
+        d["rerun"] = _log_gap_rerun(flight, rep, d, rerun)
+    return d
+
+
+def _log_gap_rerun(flight: Flight, rep: Any, d: dict[str, Any], path: str | Path) -> str | None:
+    """Residuals before/after and the named effects as a Rerun part, where the report carries the series."""
+    series = getattr(rep, "series", None) or {}
+    t = series.get("t_s")
+    before, after = series.get("before"), series.get("after")
+    if t is None or before is None or after is None:
+        return None
+    from .viz.rerun_log import new_recording, write_recording
+    from .viz.rerun_pipelines import log_gap
+
+    rec = log_gap(new_recording(flight), t, before, after, d.get("effects", []))
+    return str(write_recording(path, rec, append=True)["path"])

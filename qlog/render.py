@@ -129,3 +129,35 @@ def _vec(v: Any, nd: int = 3) -> str:
     if v is None:
         return "n/a"
     return "[" + ", ".join("n/a" if x is None else f"{x:.{nd}f}" for x in v) + "]"
+
+
+def gap_text(d: dict[str, Any]) -> str:
+    lines = ["sim-vs-real gap (held-out RMS; m/s^2 translational, rad/s^2 rotational):"]
+    for ch, g in (d.get("gap") or {}).items():
+        if g is None:
+            lines.append(f"  {ch:<14} not available from this log")
+        else:
+            closed = (1 - g["after"] / g["before"]) * 100 if g.get("before") else 0.0
+            lines.append(f"  {ch:<14} {g['before']:.4g} -> {g['after']:.4g}  ({closed:.0f}% closed)")
+    effects = d.get("effects") or []
+    if not effects:
+        lines.append("  named effects: none (nothing beyond noise that the catalog explains)")
+    for e in effects:
+        params = "; ".join(f"{k} = {_fmt_param(v)} +- {_fmt_param(e.get('ci95', {}).get(k))}"
+                           for k, v in e["parameters"].items())
+        lines.append(f"  + {e['name']} ({e.get('channel')}): {params}; gap {e['gap_before']:.4g} -> {e['gap_after']:.4g}")
+    if d.get("not_identifiable"):
+        lines.append(f"  not identifiable from this flight: {', '.join(map(str, d['not_identifiable']))}")
+    for ch, u in (d.get("unexplained") or {}).items():
+        lines.append(f"  left over ({ch}): {u}")
+    if d.get("vehicle_fitted"):
+        lines.append(f"  fitted vehicle: {d['vehicle_fitted']}")
+    return "\n".join(lines)
+
+
+def _fmt_param(v: Any) -> str:
+    if v is None:
+        return "?"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
+    return f"{v:.3g}"
