@@ -23,6 +23,8 @@ from .summary import describe
 
 LOG_NAMES = ("flight.bin", "flight.qlog", "flight.mcap", "flight.bag", "flight.ulg", "flight_ros2")
 REAL_DEMO_LOG = "betaflight/bf420_kakutef7_AR8_1khz_LOG00037.BFL"
+DEMO_RECORDING = "qlog-demo"
+"""One recording id for every part of demo.rrd, so parts from different sample flights share one file."""
 
 
 def find_samples(samples: str | Path | None = None) -> Path:
@@ -77,7 +79,7 @@ def _vibration(st: _Steps, name: str, flight, rrd: Path) -> None:
     from .vibration import notch, spectrogram
 
     out = st.out
-    spec = spectrogram(flight, png=out / f"{name}.spectrogram.png", rerun=rrd)
+    spec = spectrogram(flight, png=out / f"{name}.spectrogram.png", rerun=rrd, recording_id=DEMO_RECORDING)
     _write_json(out / f"{name}.spectrogram.json", spec)
     noisy = sorted({g["harmonic"] for a in spec["axes"].values() for g in a.get("groups", []) if g["carries_noise"]})
     st.add(f"spectrogram {name}", f"harmonics carrying noise: {noisy or 'none'}; "
@@ -86,7 +88,7 @@ def _vibration(st: _Steps, name: str, flight, rrd: Path) -> None:
     from .export import exporter
     from .vibration import notch_settings_from_report
 
-    rep = notch(flight, rerun=rrd)
+    rep = notch(flight, rerun=rrd, recording_id=DEMO_RECORDING)
     files = [_write_json(out / f"{name}.notch.json", rep)]
     settings = notch_settings_from_report(rep, source=name)
     for target, dest in (("px4", f"{name}.px4.params"), ("ardupilot", f"{name}.ardupilot.param"),
@@ -129,23 +131,23 @@ def run_demo(output: str | Path, samples: str | Path | None = None,
     first = max(with_rotors, key=lambda n: flights[n][1].imu.rate_hz, default=None)
     if first is not None:
         s, flight = flights[first]
-        view = view_flight(flight, rrd, vehicle=s["vehicle"])
+        view = view_flight(flight, rrd, vehicle=s["vehicle"], recording_id=DEMO_RECORDING)
         st.add(f"view {first}", f"Rerun recording with {len(view.get('entities') or {})} entities; "
                f"open it with: rerun {rrd}", [rrd])
         _vibration(st, first, flight, rrd)
     for name, (s, flight) in flights.items():
         if flight.odometry is not None and flight.motors is not None and s["vehicle"] is not None:
             _fit(st, name, flight, s["vehicle"], rrd)
-    for name, (s, flight) in flights.items():
-        if s["truth"].get("effects") and s["vehicle"] is not None:
-            _gap(st, name, flight, s, rrd)
-    for step in extra_steps:
-        step(st, flights, rrd)
     real = find_real(REAL_DEMO_LOG)
     if real is not None:
         _real_log(st, real)
     else:
         st.add("real log", f"skipped: {REAL_DEMO_LOG} not found under ../shared/data/real", [])
+    for step in extra_steps:
+        step(st, flights, rrd)
+    for name, (s, flight) in flights.items():
+        if s["truth"].get("effects") and s["vehicle"] is not None:
+            _gap(st, name, flight, s, rrd)
     result = {"output": str(out), "samples": str(root), "steps": st.steps}
     _write_json(out / "demo.json", result)
     return result
@@ -161,7 +163,7 @@ def _fit(st: _Steps, name: str, flight, vehicle_path: Path, rrd: Path) -> None:
     for model in ("linear", "ssgpr"):
         d = fit([flight], veh, target="accel", model=model, out=out / f"{name}.{model}.model.json",
                 png=out / f"{name}.{model}.fit.png", rerun=rrd if model == "ssgpr" else None,
-                optimize=model == "ssgpr")
+                optimize=model == "ssgpr", recording_id=DEMO_RECORDING)
         files += [d["model_file"], d["png"]]
         h = d["holdout"]
         st.add(f"fit {name} ({model})", f"acceleration disturbance, hold-out RMS "
@@ -176,13 +178,17 @@ def _gap(st: _Steps, name: str, flight, sample: dict[str, Any], rrd: Path) -> No
     from .vehicle import load_vehicle
 
     out = st.out / f"{name}.gap"
-    d = gap(flight, load_vehicle(sample["vehicle"]), out_dir=out, png=True, rerun=rrd)
+    d = gap(flight, load_vehicle(sample["vehicle"]), out_dir=out, png=True, rerun=rrd, recording_id=DEMO_RECORDING)
     _write_json(st.out / f"{name}.gap.json", d)
-    named = "; ".join(f"{e['name']} {e['parameters']} (held-out gap {e['gap_before']:.3g} -> {e['gap_after']:.3g})"
-                      for e in d["effects"]) or "nothing"
-    truth = ", ".join(f"{k} {v}" for k, v in sample["truth"]["effects"].items())
+    named = "; ".join(f"{e['name']} {_params(e['parameters'])} (held-out gap {e['gap_before']:.3g} -> "
+                      f"{e['gap_after']:.3g})" for e in d["effects"]) or "nothing"
+    truth = ", ".join(f"{k} {_params(v)}" for k, v in sample["truth"]["effects"].items())
     st.add(f"gap {name}", f"named: {named}; truth: {truth}",
            [st.out / f"{name}.gap.json", d.get("vehicle_fitted")] + list(d.get("png", [])))
+
+
+def _params(p: dict[str, Any]) -> str:
+    return ", ".join(f"{k}={_fmt3(v) if isinstance(v, (list, tuple)) else f'{v:.3g}'}" for k, v in p.items())
 
 
 def _fmt3(v) -> str:

@@ -12,7 +12,7 @@ from .vehicle import Vehicle
 def fit(flights: Sequence[Flight], vehicle: Vehicle | None, target: str = "accel", model: str = "ssgpr",
         features: Sequence[str] = ("v",), n_features: int = 50, optimize: bool = False, holdout: float = 0.3,
         out: str | Path | None = None, png: str | Path | None = None, rerun: str | Path | None = None,
-        seed: int = 0) -> dict[str, Any]:
+        seed: int = 0, recording_id: str | None = None) -> dict[str, Any]:
     """Fit a disturbance model, validate it on time-blocked hold-out data, save model.json / PNG / Rerun part."""
     from .fit import fit_flights
 
@@ -28,7 +28,7 @@ def fit(flights: Sequence[Flight], vehicle: Vehicle | None, target: str = "accel
         from .viz.rerun_pipelines import log_model_prediction
 
         T = res.targets[0]
-        rec = log_model_prediction(new_recording(flights[0]), T.t_s, T.y, res.mean[0], res.std[0],
+        rec = log_model_prediction(new_recording(flights[0], recording_id), T.t_s, T.y, res.mean[0], res.std[0],
                                    name=f"{target}_{model}")
         out_d["rerun"] = str(write_recording(rerun, rec, append=True)["path"])
     return out_d
@@ -55,18 +55,19 @@ def export_model(model_path: str | Path, c_dir: str | Path | None = None, prefix
 
 def gap(flight: Flight, vehicle: Vehicle, max_effects: int = 3, holdout: float = 0.3,
         out_dir: str | Path | None = None, png: bool = False, rerun: str | Path | None = None,
-        seed: int = 0) -> dict[str, Any]:
+        seed: int = 0, recording_id: str | None = None) -> dict[str, Any]:
     """``qlog gap``: name the missing effects, fit them, write vehicle.fitted.toml; held-out evidence."""
     from .gap import run_gap
 
     rep = run_gap(flight, vehicle, max_effects=max_effects, holdout=holdout, out_dir=out_dir, png=png, seed=seed)
     d = rep.to_dict()
     if rerun is not None:
-        d["rerun"] = _log_gap_rerun(flight, rep, d, rerun)
+        d["rerun"] = _log_gap_rerun(flight, rep, d, rerun, recording_id)
     return d
 
 
-def _log_gap_rerun(flight: Flight, rep: Any, d: dict[str, Any], path: str | Path) -> str | None:
+def _log_gap_rerun(flight: Flight, rep: Any, d: dict[str, Any], path: str | Path,
+                   recording_id: str | None = None) -> str | None:
     """Residuals before/after and the named effects as a Rerun part, where the report carries the series."""
     series = getattr(rep, "series", None) or {}
     t = series.get("t_s")
@@ -76,5 +77,5 @@ def _log_gap_rerun(flight: Flight, rep: Any, d: dict[str, Any], path: str | Path
     from .viz.rerun_log import new_recording, write_recording
     from .viz.rerun_pipelines import log_gap
 
-    rec = log_gap(new_recording(flight), t, before, after, d.get("effects", []))
+    rec = log_gap(new_recording(flight, recording_id), t, before, after, d.get("effects", []))
     return str(write_recording(path, rec, append=True)["path"])

@@ -46,7 +46,8 @@ def _rpm_note(flight: Flight) -> str | None:
 
 def spectrogram(flight: Flight, axes: Sequence[str] | None = None, harmonics: int = 6,
                 window_s: float | None = None, png: str | Path | None = None,
-                stream: str = "imu", rerun: str | Path | None = None) -> dict[str, Any]:
+                stream: str = "imu", rerun: str | Path | None = None,
+                recording_id: str | None = None) -> dict[str, Any]:
     """Spectrogram report of ``flight`` (JSON-able) and optionally its PNG and Rerun part.
 
     Rotor lines come from the first motors stream with RPM; the report says which.
@@ -66,7 +67,7 @@ def spectrogram(flight: Flight, axes: Sequence[str] | None = None, harmonics: in
         from .viz.rerun_log import new_recording, write_recording
         from .viz.rerun_pipelines import log_spectrogram_result
 
-        rec = log_spectrogram_result(new_recording(flight), res)
+        rec = log_spectrogram_result(new_recording(flight, recording_id), res)
         out["rerun"] = write_recording(rerun, rec, append=True)["path"]
     return out
 
@@ -97,7 +98,7 @@ def notch_settings_from_report(report: dict[str, Any], source: str = ""):
 def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px4",
           rpm_smoothing_s: float | None = None, mode: str = "both", optimize: bool = False,
           phase_budget_deg: float = 30.0, export: str | None = None, out: str | Path | None = None,
-          source: str = "", rerun: str | Path | None = None) -> dict[str, Any]:
+          source: str = "", rerun: str | Path | None = None, recording_id: str | None = None) -> dict[str, Any]:
     """Notch design + evaluation report of ``flight``; optionally export the settings.
 
     ``export`` is one of px4, ardupilot, betaflight, json (file ``out``) or c (directory ``out``).
@@ -122,11 +123,11 @@ def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px
         files = exporter(name).export(settings, out, target=name)
         report["exported"] = {"target": export, "files": [str(f) for f in files], "settings": settings.to_dict()}
     if rerun is not None:
-        report["rerun"] = _log_notch_rerun(flight, report, rerun)
+        report["rerun"] = _log_notch_rerun(flight, report, rerun, recording_id)
     return report
 
 
-def _log_notch_rerun(flight: Flight, report: dict[str, Any], path: str | Path) -> str:
+def _log_notch_rerun(flight: Flight, report: dict[str, Any], path: str | Path, recording_id: str | None) -> str:
     """Magnitude/phase of the designed bank at the median RPM, each formulation, into ``path``."""
     import numpy as np
 
@@ -144,5 +145,5 @@ def _log_notch_rerun(flight: Flight, report: dict[str, Any], path: str | Path) -
         h = notch_response(design_notch(f0, fs, s["q"], form=form), freqs, fs) if f0.size else np.ones_like(freqs)
         mag[form] = 20 * np.log10(np.maximum(np.abs(h), 1e-12))
         phase[form] = np.degrees(np.unwrap(np.angle(h)))
-    rec = log_notch_responses(new_recording(flight), freqs, mag, phase)
+    rec = log_notch_responses(new_recording(flight, recording_id), freqs, mag, phase)
     return str(write_recording(path, rec, append=True)["path"])

@@ -160,7 +160,8 @@ def _parts_of(entities: dict[str, int]) -> dict[str, list[str]]:
 
 def view_flight(flight: Flight, out_path: str | os.PathLike | None, vehicle: Vehicle | str | os.PathLike | None = None,
                 spawn: bool = False, web: bool = False, notch: Imu | dict[str, np.ndarray] | None = None,
-                residual: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
+                residual: tuple[np.ndarray, np.ndarray] | None = None,
+                recording_id: str | None = None) -> dict[str, Any]:
     """``qlog view``: the flight's 3D scene and time series in one .rrd with its layout.
 
     Parameters
@@ -179,5 +180,5 @@ def view_flight(flight: Flight, out_path: str | os.PathLike | None, vehicle: Veh
         vehicle = load_vehicle(vehicle)
     elif vehicle is None and flight.meta.vehicle and Path(flight.meta.vehicle).is_file():
         vehicle = load_vehicle(flight.meta.vehicle)
-    rec = log_flight(flight, new_recording(flight), vehicle=vehicle, notch=notch, residual=residual)
+    rec = log_flight(flight, new_recording(flight, recording_id), vehicle=vehicle, notch=notch, residual=residual)
     return write_recording(out_path, rec, spawn=spawn, web=web)
