@@ -68,27 +68,29 @@ class RecordBuffer:
         d = t - ref
         return (d >= -self.back) & (d <= self.jump)
 
-    def time_ok(self, t: np.ndarray, ref: int | None) -> np.ndarray:
-        ok = np.ones(t.shape, dtype=bool) if ref is None else self.consistent(ref, t)
+    def time_ok(self, t: np.ndarray, ref: int | None, after_loss: bool = False) -> np.ndarray:
+        """Stamps possible after ``ref``: consistent with it (after a loss, only not earlier than
+        max_backstep before it: the lost bytes may have held any time) and not before ``t_first``."""
+        if ref is None:
+            ok = np.ones(t.shape, dtype=bool)
+        else:
+            ok = t - ref >= -self.back if after_loss else self.consistent(ref, t)
         if self.t_first is not None:
             ok &= t >= self.t_first
         return ok
 
     def run_ok(self, cand: np.ndarray, t0: np.ndarray, sz0: np.ndarray, n_run: int, n_look: int,
                strict: bool, ref: int | None = None) -> np.ndarray:
-        """Whether each valid timed record at ``cand`` starts ``n_run`` valid records and is supported.
+        """Whether each valid timed record at ``cand`` starts ``n_run`` valid records and is believed
+        (:meth:`believed`, after ``ref``; ``strict``: no later stamp contradicts it).
 
-        Supported: among the timed records of the next ``n_look`` records
-        fewer than two, or no more than agree, contradict its stamp (``strict``:
-        none does), and if none agrees, it is a small step after ``ref``.
         A run that ends cleanly at end of file also counts.
         """
         p = cand + sz0
         alive = np.ones(cand.shape, dtype=bool)
         eof = np.zeros(cand.shape, dtype=bool)
         count = np.ones(cand.shape, dtype=np.int64)
-        agree = np.zeros(cand.shape, dtype=np.int64)
-        disagree = np.zeros(cand.shape, dtype=np.int64)
+        agree, disagree, agree_ref = (np.zeros(cand.shape, dtype=np.int64) for _ in range(3))
         for j in range(1, max(n_run - 1, n_look) + 1):
             sz, timed, t, ok, over = self.rec(p)
             if self.final:
@@ -100,29 +102,41 @@ class RecordBuffer:
                 c = tm & self.consistent(t0, t)
                 agree += c
                 disagree += tm & ~c
+                if ref is not None:
+                    agree_ref += tm & self.consistent(ref, t)
             p = np.where(alive, p + sz, p)
         structural = (count >= n_run) | eof
         if strict:
             return structural & (disagree == 0)
-        return structural & self.supported(agree, disagree) & self.confirmed(agree, t0, ref)
+        return structural & self.believed(t0, agree, disagree, agree_ref, ref)
 
-    @staticmethod
-    def supported(agree: np.ndarray, disagree: np.ndarray) -> np.ndarray:
-        """Not contradicted: fewer than two later stamps disagree, or no more than agree."""
-        return (disagree <= 1) | (disagree <= agree)
+    def believed(self, t: np.ndarray, agree: np.ndarray, disagree: np.ndarray, agree_ref: np.ndarray,
+                 ref: np.ndarray | int | None, has_ref: np.ndarray | bool = True) -> np.ndarray:
+        """Whether the later records back stamp ``t`` (counts over the timed records of its lookahead).
 
-    def confirmed(self, agree: np.ndarray, t: np.ndarray, ref: np.ndarray | int | None,
-                  has_ref: np.ndarray | bool = True) -> np.ndarray:
-        """A stamp no later record agrees with is believed only as a small step after the reference."""
+        Not contradicted (fewer than two, or no more than agree, disagree); and,
+        after a reference: at least as many agree with ``t`` as with the
+        reference, and if none agrees, ``t`` is a small step after it.
+        """
+        ok = (disagree <= 1) | (disagree <= agree)
         if ref is None:
-            return np.ones(np.shape(agree), dtype=bool)
-        return (agree > 0) | ~np.asarray(has_ref) | (t - ref <= self.unconfirmed)
+            return ok
+        no_ref = ~np.asarray(has_ref)
+        return ok & (no_ref | (agree >= agree_ref)) & ((agree > 0) | no_ref | (t - ref <= self.unconfirmed))
+
+    def lookahead_counts(self, t: np.ndarray, la_t: np.ndarray, la_timed: np.ndarray,
+                         ref: np.ndarray) -> tuple[np.ndarray, ...]:
+        """agree, disagree (with ``t``) and agree_ref (with ``ref``) over lookahead rows (k, look)."""
+        c = la_timed & self.consistent(t[:, None], la_t)
+        return (np.count_nonzero(c, axis=1), np.count_nonzero(la_timed & ~c, axis=1),
+                np.count_nonzero(la_timed & self.consistent(ref[:, None], la_t), axis=1))
 
     def resync(self, s: int, stop: int, ref: int | None) -> int | None:
         """The smallest offset in [s, stop) where the chain may restart, or None.
 
-        That is a valid timed record, consistent with ``ref`` and ``t_first``,
-        starting ``run_records`` valid records, and supported.
+        That is a valid timed record, possible after ``ref`` and ``t_first``
+        (:meth:`time_ok` after a loss), starting ``run_records`` valid records,
+        and believed.
         """
         w0, width = s, 512
         while w0 < stop:
@@ -130,7 +144,7 @@ class RecordBuffer:
             cand = w0 + np.flatnonzero(self.timed_lut[self.b[w0:w1]])
             if cand.size:
                 sz, _, t, ok, _ = self.rec(cand)
-                ok &= self.time_ok(t, ref)
+                ok &= self.time_ok(t, ref, after_loss=True)
                 if ok.any():
                     cand, t, sz = cand[ok], t[ok], sz[ok]
                     good = self.run_ok(cand, t, sz, self.run, self.look, strict=False, ref=ref)
@@ -176,8 +190,12 @@ class RecordBuffer:
                 return _cat(out), ("end" if over[d] else "dead", start + d)
             start = int(recs[-1] + sz[orbit[-1]])
 
-    def first_rejected(self, E: np.ndarray, ext: np.ndarray, ref: int | None) -> int | None:
-        """Index in E of the first rejected record, E being followed in the chain by ``ext``."""
+    def first_rejected(self, E: np.ndarray, ext: np.ndarray, ref: int | None,
+                       skip_first: bool = False) -> int | None:
+        """Index in E of the first rejected record, E being followed in the chain by ``ext``.
+
+        ``skip_first``: E[0] is already accepted (a resync point).
+        """
         allp = np.concatenate([E, ext])
         _, timed, t, _, _ = self.rec(allp)
         ks = np.flatnonzero(timed[:E.size])
@@ -191,14 +209,13 @@ class RecordBuffer:
         la = ks[:, None] + np.arange(1, self.look + 1)
         inb = la < allp.size
         la = np.minimum(la, allp.size - 1)
-        tm = inb & timed[la]
-        c = tm & self.consistent(tk[:, None], t[la])
-        agree = np.count_nonzero(c, axis=1)
-        ok &= self.supported(agree, np.count_nonzero(tm & ~c, axis=1))
         prev = np.concatenate([[0 if ref is None else ref], tk[:-1]])
         has_prev = np.ones(tk.size, dtype=bool)
         has_prev[0] = ref is not None
-        ok &= self.confirmed(agree, tk, prev, has_prev)
+        agree, disagree, agree_ref = self.lookahead_counts(tk, t[la], inb & timed[la], prev)
+        ok &= self.believed(tk, agree, disagree, agree_ref, prev, has_prev)
+        if skip_first and ks[0] == 0:
+            ok[0] = True
         bad = np.flatnonzero(~ok)
         return int(ks[bad[0]]) if bad.size else None
 

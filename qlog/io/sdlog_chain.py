@@ -244,10 +244,8 @@ class Chain:
         la = si[:, None] + np.arange(1, rb.look + 1)
         lac = np.minimum(la, self.Ti.size - 1)
         tm = (la < self.Ti.size) & (self.Ti[lac] <= last[:, None])
-        c = tm & rb.consistent(t[:, None], self.Tt[lac])
-        agree = np.count_nonzero(c, axis=1)
-        ok &= rb.supported(agree, np.count_nonzero(tm & ~c, axis=1))
-        return ok & rb.confirmed(agree, t, prev_t, has_prev)
+        agree, disagree, agree_ref = rb.lookahead_counts(t, self.Tt[lac], tm, prev_t)
+        return ok & rb.believed(t, agree, disagree, agree_ref, prev_t, has_prev)
 
     def _failures(self) -> np.ndarray:
         """D indices of the timed records rejected when reached along D (sorted).

@@ -146,50 +146,42 @@ class Decoded:
         return sources, {"stamps": stamps, "parent_of": parent_of}
 
     def _frames(self, buf: np.ndarray, fr: Frames) -> tuple[dict, dict]:
-        """Records of a periodic run: every field of every pattern column is one strided view."""
+        """Records of a periodic run: every field of every pattern column is one strided view.
+
+        A type filling m columns of the pattern has its records in chain order
+        at positions (frame - F0) * m + (q - q0) for column q (F0, q0: its
+        first record), so the columns are interleaved with strided writes.
+        """
         per = fr.offs.size
-        rng = {j: (-((j - fr.i0) // per), max(-((j - fr.i1) // per), -((j - fr.i0) // per))) for j in range(per)}
-        sources, stamps, parent_of = {}, {}, {}
-        cols_of = {r.name: [j for j in range(per) if fr.types[j] == r.type_id] for r in self.specs}
-        index_of, order_of = {}, {}  # record indices in the piece per type, and the order merging its columns
-        for name, cols in cols_of.items():
-            if len(cols) == 1:
-                index_of[name], order_of[name] = rng[cols[0]][0] * per + cols[0], None
-            else:
-                index_of[name] = np.concatenate([np.arange(*rng[j]) * per + j for j in cols] or
-                                                [np.zeros(0, dtype=np.int64)])
-                order_of[name] = np.argsort(index_of[name], kind="stable") if cols else None
+        sources, stamps, parent_of, place = {}, {}, {}, {}
         for r in self.specs:
-            self.counts[r.name] += sum(rng[j][1] - rng[j][0] for j in cols_of[r.name])
+            place[r.name] = _Placement([j for j in range(per) if fr.types[j] == r.type_id], fr.i0, fr.i1, per)
+            self.counts[r.name] += place[r.name].total
             if r.name not in self.kept:
                 continue
-            dt = self.layout.dtypes[r.type_id]
+            pl, dt = place[r.name], self.layout.dtypes[r.type_id]
             sources[r.name] = {}
             for f in self._fields(r):
                 fdt, off = dt.fields[f][:2]
-                views = [np.ndarray((rng[j][1] - rng[j][0],) + fdt.shape, dtype=fdt.base, buffer=buf,
-                                    offset=fr.start + rng[j][0] * fr.frame + int(fr.offs[j]) + off,
-                                    strides=(fr.frame,) + _inner_strides(fdt)) for j in cols_of[r.name]]
+                views = [np.ndarray((f1 - f0,) + fdt.shape, dtype=fdt.base, buffer=buf,
+                                    offset=fr.start + f0 * fr.frame + int(fr.offs[j]) + off,
+                                    strides=(fr.frame,) + _inner_strides(fdt)) for j, (f0, f1) in pl.ranges.items()]
                 if f == r.time_field:
                     views = [v.astype(np.int64) for v in views]
-                merged = _ordered(views, order_of[r.name]) if views else np.zeros((0,) + fdt.shape, fdt.base)
-                sources[r.name][f] = merged
+                sources[r.name][f] = pl.merge(views, fdt)
                 if f == r.time_field:
-                    stamps[r.name] = merged
+                    stamps[r.name] = sources[r.name][f]
         for r in self._children():
-            # the parent of pattern column j is the last parent column before j (in this frame or the last)
-            pcols = cols_of[r.time_from]
+            pp, pcols = place[r.time_from], list(place[r.time_from].ranges)
             orders = []
-            for j in cols_of[r.name]:
+            for j, (f0, f1) in place[r.name].ranges.items():
+                # its parent: the last parent column before j, in this frame or in the one before
                 earlier = [c for c in pcols if c < j]
                 jp, shift = (earlier[-1], 0) if earlier else ((pcols[-1], -1) if pcols else (None, 0))
-                f = np.arange(*rng[j]) + shift
-                if jp is None:
-                    orders.append(np.full(f.size, -1, dtype=np.int64))
-                    continue
-                ordinal = _ordinal(index_of[r.time_from], f * per + jp, order_of[r.time_from], per)
-                orders.append(np.where(f * per + jp >= fr.i0, ordinal, -1))
-            parent_of[r.name] = _ordered(orders, order_of[r.name]) if orders else np.zeros(0, dtype=np.int64)
+                pf = np.arange(f0, f1) + shift
+                orders.append(np.full(f1 - f0, -1, dtype=np.int64) if jp is None else
+                              np.where(pf * per + jp >= fr.i0, pp.position(pf, jp), -1))
+            parent_of[r.name] = place[r.name].merge(orders, np.dtype(np.int64))
         return sources, {"stamps": stamps, "parent_of": parent_of}
 
     def _add(self, sources: dict, links: dict) -> None:
@@ -241,19 +233,35 @@ class Decoded:
         return col.concat()
 
 
-def _ordinal(index: np.ndarray | int, want: np.ndarray, order: np.ndarray | None, per: int) -> np.ndarray:
-    """Position in chain order, among the piece's records of one type, of the records ``want``.
+class _Placement:
+    """Where the records of one type, spread over pattern columns ``cols``, go in chain order.
 
-    ``index`` is the first record's index if the type has one pattern column
-    (``order`` None), else every record's index.
+    Records ``i0..i1-1`` of the periodic run; record k is column ``k % per`` of frame ``k // per``.
     """
-    if order is None:
-        return (want - index) // per
-    return np.searchsorted(index[order], want)
 
+    def __init__(self, cols: list[int], i0: int, i1: int, per: int) -> None:
+        self.ranges = {j: (-((j - i0) // per), max(-((j - i1) // per), -((j - i0) // per))) for j in cols}
+        self.m = len(cols)
+        self.total = sum(f1 - f0 for f0, f1 in self.ranges.values())
+        self.q = {j: q for q, j in enumerate(cols)}
+        first = min(((f0 * per + j, f0, j) for j, (f0, f1) in self.ranges.items() if f1 > f0), default=None)
+        self.f_first, self.q_first = (first[1], self.q[first[2]]) if first else (0, 0)
 
-def _ordered(parts: list[np.ndarray], order: np.ndarray | None) -> np.ndarray:
-    return parts[0] if order is None else np.concatenate(parts)[order]
+    def position(self, frame: np.ndarray, j: int) -> np.ndarray:
+        """Chain-order position, among this type's records, of column j of ``frame``."""
+        return (frame - self.f_first) * self.m + (self.q[j] - self.q_first)
+
+    def merge(self, parts: list[np.ndarray], dtype: np.dtype) -> np.ndarray:
+        """Per-column arrays (in ``cols`` order) interleaved into chain order."""
+        if self.m == 1:
+            return parts[0]
+        shape = parts[0].shape[1:] if parts else dtype.shape
+        out = np.empty((self.total,) + shape, dtype=parts[0].dtype if parts else dtype.base)
+        for (j, (f0, _)), part in zip(self.ranges.items(), parts):
+            if len(part):
+                start = int(self.position(np.array(f0), j))
+                out[start:start + self.m * (len(part) - 1) + 1:self.m] = part
+        return out
 
 
 def _inner_strides(fdt: np.dtype) -> tuple[int, ...]:

@@ -8,16 +8,18 @@ following type bytes. The rule the scan implements:
   stamp, if it has one, is plausible (0 <= t <= plausible_max).
 * A timed record is accepted if its stamp is consistent with the last
   accepted one, ref (-max_backstep <= t - ref <= max_jump), not before the
-  first accepted stamp, and not contradicted: of the timed records among the
-  next ``lookahead_records`` of its chain, fewer than two, or no more than
-  agree, disagree with it. If none agrees, it must also be a small step
-  (t - ref <= max_unconfirmed_step). So a corrupted stamp is dropped instead
-  of dragging the reference along, and the record before a damaged one is
-  kept. Untimed records are accepted when the chain reaches them.
+  first accepted stamp, and backed by the timed records among the next
+  ``lookahead_records`` of its chain: fewer than two, or no more than agree,
+  disagree with it; at least as many agree with it as with ref; and if none
+  agrees, it is a small step (t - ref <= max_unconfirmed_step). So a
+  corrupted stamp is dropped instead of dragging the reference along, and
+  the record before a damaged one is kept. Untimed records are accepted
+  when the chain reaches them.
 * At an invalid or rejected record at offset x, bytes are lost up to the
-  resync point: an offset holding a timed record that would be accepted and
-  that starts ``run_records`` valid records (or runs cleanly to the end of
-  the file). It is looked for first inside the last accepted timed record B,
+  resync point: an offset holding a timed record that would be accepted
+  (except that, after lost bytes, any forward jump is possible) and that
+  starts ``run_records`` valid records (or runs cleanly to the end of the
+  file). It is looked for first inside the last accepted timed record B,
   then inside the untimed records accepted after B (a deletion can pull the
   next intact record there; the records it overlaps are taken back and the
   loss starts at the first of them), then after x (the loss starts at x).
@@ -103,7 +105,7 @@ class _Scan:
     def run(self) -> ChunkResult:
         rb, st, res = self.rb, self.st, self.res
         stop = rb.n if rb.final else self.commit
-        cursor = 0
+        cursor, skip = 0, False  # skip: the record at the cursor is already accepted
         if st.searching:
             q = rb.resync(0, stop, st.ref)
             if q is None:
@@ -115,12 +117,11 @@ class _Scan:
             st.searching, st.run_pending = False, True
             if st.t_first is None:
                 st.t_first = rb.t_first = rb.stamp(q)
-            cursor = q
+            cursor, skip = q, True  # by resync, which allows a jump after a loss
         ch = self.ch = Chain(rb, cursor)
         i, E, cont, x = 0, None, None, None
-        skip = st.carried_accepted
-        if skip:  # record 0 was accepted by the previous chunk; it is accepted (and emitted) again here
-            st.ref, st.carried_accepted = st.ref_before_carried, False
+        if st.carried_accepted:  # by the previous chunk; it is accepted (and emitted) again here
+            st.ref, st.carried_accepted, skip = st.ref_before_carried, False, True
         if ch.len0 == 0:
             if ch.status[0] == END:
                 return self._end(int(ch.fin[0]))
@@ -155,7 +156,8 @@ class _Scan:
                 if cont[0] == "D":
                     m = cont[1]
                     ext = ch.idx.slice(m, min(m + rb.look, int(ch.RE[ch.run_end(m)])))
-                f = rb.first_rejected(E, ext, st.ref)
+                f = rb.first_rejected(E, ext, st.ref, skip)
+                skip = False
                 end = E.size if f is None else f
                 if not rb.final:
                     c = int(np.searchsorted(E, self.commit))
@@ -192,8 +194,7 @@ class _Scan:
                     res.carry = self.commit
                 return res
             res.lost.append((self.base + x, self.base + q, why))
-            st.run_pending = True
-            x = None
+            st.run_pending, x, skip = True, None, True  # q passed resync's checks (a jump is allowed)
             hit, k = ch.idx.contains(np.array([q]))
             if hit[0]:
                 i, E = int(k[0]), None
@@ -203,7 +204,7 @@ class _Scan:
     def _first_rejected_d(self, i: int, limit: int, skip_first: bool) -> int | None:
         """D index of the first rejected record in [i, limit), entering D at i after ``ref``.
 
-        ``skip_first``: record i was accepted in the previous chunk (carried over).
+        ``skip_first``: record i is already accepted (carried over, or a resync point).
         """
         ch, ref = self.ch, self.st.ref
         a = int(np.searchsorted(ch.Ti, i))

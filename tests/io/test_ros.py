@@ -127,11 +127,12 @@ FIXED = [
 ]
 
 
-@pytest.mark.parametrize("ros1", [False, True])
-@pytest.mark.parametrize("msgtype", FIXED)
+CASES = [(m, False) for m in FIXED] + [(m, True) for m in FIXED if not m.startswith("px4_msgs")]
+"""(message type, ROS 1 serialization?): px4_msgs exist only in ROS 2."""
+
+
+@pytest.mark.parametrize(("msgtype", "ros1"), CASES)
 def test_fast_path_identical_to_rosbags_deserializer(msgtype: str, ros1: bool) -> None:
-    if ros1 and msgtype.startswith("px4_msgs"):
-        pytest.skip("px4_msgs exist only in ROS 2")
     ts = _store(ros1)
     paths = CONVERTERS[msgtype].paths(field_paths(ts, msgtype))
     assert paths

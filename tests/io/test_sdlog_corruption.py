@@ -65,16 +65,18 @@ def reference_scan(data: bytes, lay) -> tuple[list[int], list[tuple[int, int]], 
         return -c.max_backstep <= b - a <= c.max_jump
 
     def supported(p, t, ref):
-        q, agree, disagree = p + rec(p)[0], 0, 0
+        q, agree, disagree, agree_ref = p + rec(p)[0], 0, 0, 0
         for _ in range(c.lookahead_records):
             sz, timed, u, ok, _ = rec(q)
             if not ok:
                 break
             if timed:
                 agree, disagree = (agree + 1, disagree) if consistent(t, u) else (agree, disagree + 1)
+                agree_ref += ref is not None and consistent(ref, u)
             q += sz
-        supported = disagree <= 1 or disagree <= agree
-        return supported and (agree > 0 or ref is None or t - ref <= c.max_unconfirmed_step)
+        if not (disagree <= 1 or disagree <= agree):
+            return False
+        return ref is None or (agree >= agree_ref and (agree > 0 or t - ref <= c.max_unconfirmed_step))
 
     def accepted(p, t, ref, t_first):
         return (ref is None or consistent(ref, t)) and (t_first is None or t >= t_first) and supported(p, t, ref)
@@ -90,10 +92,11 @@ def reference_scan(data: bytes, lay) -> tuple[list[int], list[tuple[int, int]], 
             count, p = count + 1, p + sz
         return count >= c.run_records
 
-    def resync(s, ref, t_first, stop=n):
+    def resync(s, ref, t_first, stop=n):  # after a loss, time may have jumped forward
         for q in range(s, stop):
             _, timed, t, ok, _ = rec(q)
-            if ok and timed and accepted(q, t, ref, t_first) and starts_run(q):
+            if ok and timed and (ref is None or t - ref >= -c.max_backstep) and (t_first is None or t >= t_first) \
+                    and supported(q, t, ref) and starts_run(q):
                 return q
         return None
 
@@ -104,6 +107,7 @@ def reference_scan(data: bytes, lay) -> tuple[list[int], list[tuple[int, int]], 
     if pos:
         lost.append((0, pos))
     ref = t_first = last = None  # last: the last accepted timed record of the run, and ref before it
+    resynced = True  # the record at pos passed resync's checks
 
     def take_back(q):  # drop the accepted records that end after q; the first one's offset
         first = q
@@ -116,7 +120,8 @@ def reference_scan(data: bytes, lay) -> tuple[list[int], list[tuple[int, int]], 
         if over:
             tail = n - pos
             break
-        if ok and (not timed or accepted(pos, t, ref, t_first)):
+        if ok and (not timed or resynced or accepted(pos, t, ref, t_first)):
+            resynced = False
             acc.append(pos)
             if timed:
                 last = (pos, ref)
@@ -130,18 +135,18 @@ def reference_scan(data: bytes, lay) -> tuple[list[int], list[tuple[int, int]], 
             if q is not None:
                 take_back(q)
                 lost.append((b, q))
-                ref, pos, last = ref_b, q, None
+                ref, pos, last, resynced = ref_b, q, None, True
                 continue
             q = resync(b_end, ref, t_first, stop=pos)
             if q is not None:
                 lost.append((take_back(q), q))
-                pos, last = q, None
+                pos, last, resynced = q, None, True
                 continue
         q = resync(pos + 1, ref, t_first)
         lost.append((pos, n if q is None else q))
         if q is None:
             break
-        pos, last = q, None
+        pos, last, resynced = q, None, True
     return acc, lost, tail
 
 
@@ -308,6 +313,24 @@ def test_stamp_glitch_drops_one_record_without_dragging_the_reference(tmp_path, 
     f = sdlog.read(q, OPTS)
     assert [(x["start"], x["end"]) for x in f.meta.report["lost_bytes"]] == [(p0, p0 + 30)]
     assert len(f.imu) == len(ref.imu) - 1 and f.imu.t_s[-1] == ref.imu.t_s[-1]
+
+
+def test_loss_longer_than_max_jump_recovers_what_follows(tmp_path):
+    """Stamps after a 20 s hole jump by more than max_jump (10 s); after a loss that is possible."""
+    n = 6000
+    t = np.arange(n) * 0.01
+    rng = np.random.default_rng(2)
+    imu = Imu(t, gyro_b_rad_s=rng.normal(0, 0.5, (n, 3)), accel_b_m_s2=rng.normal(0, 3, (n, 3)))
+    p = tmp_path / "hole.bin"
+    sdlog.write_sdlog(p, imu, Motors(t + 1e-6, rpm=rng.uniform(4000, 9000, (n, 4))), GYRO, ACCEL, 40_000_000)
+    data = bytearray(p.read_bytes())
+    data[2000 * 30:4000 * 30] = rng.integers(0, 256, 2000 * 30, dtype=np.uint8).tobytes()
+    p.write_bytes(bytes(data))
+    f = sdlog.read(p, OPTS)
+    (lost,) = f.meta.report["lost_bytes"]
+    assert 2000 * 30 <= lost["start"] and lost["end"] == 4000 * 30
+    assert len(f.imu) >= 4000 - 1 and f.imu.t_s[-1] == pytest.approx(59.99)
+    assert any(i.kind == "gap" for i in f.meta.issues)
 
 
 def test_garbage_tail_is_lost_not_truncated(tmp_path, clean):
