@@ -130,18 +130,20 @@ def stale_channels(m: Motors, min_s: float = STALE_MIN_S) -> list[dict[str, Any]
     dt = np.diff(m.t_s)
     # A hold across a logging gap (between logs, a dropout) says nothing about the ESC.
     gap = dt > GAP_FACTOR * float(np.median(dt))
+    n_changed = changes.sum(axis=1, dtype=np.int16)
     out = []
     for j in range(a.shape[1]):
-        others = np.delete(changes, j, axis=1).any(axis=1) if a.shape[1] > 1 else np.zeros(len(dt), bool)
+        others = (n_changed - changes[:, j]) > 0
         held = ~changes[:, j] & ~gap
         edges = np.diff(np.concatenate([[0], held.astype(np.int8), [0]]))
         starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-        for s0, e0 in zip(starts, ends):
-            length = float(m.t_s[e0] - m.t_s[s0])
-            moving = int(np.count_nonzero(others[s0:e0]))
-            if length >= min_s and a[s0, j] != 0 and moving >= max(3, (e0 - s0) // 10):
-                out.append({"channel": j + 1, "t_s": float(m.t_s[s0]), "length_s": length})
-    return out
+        lengths = m.t_s[ends] - m.t_s[starts]
+        moving_cum = np.concatenate([[0], np.cumsum(others)])
+        moving = moving_cum[ends] - moving_cum[starts]
+        keep = (lengths >= min_s) & (a[starts, j] != 0) & (moving >= np.maximum(3, (ends - starts) // 10))
+        out += [{"channel": j + 1, "t_s": float(m.t_s[s0]), "length_s": float(L)}
+                for s0, L in zip(starts[keep], lengths[keep])]
+    return sorted(out, key=lambda d: (d["t_s"], d["channel"]))
 
 
 def finish_report(flight: Flight, rep: ImportReport, nominal_hz: dict[str, float] | None = None) -> Flight:
