@@ -24,6 +24,12 @@ def info_text(d: dict[str, Any]) -> str:
         extra = ", ".join(f"{k} {s[k]}" for k in ("gaps", "duplicates", "out_of_order") if s.get(k))
         lines.append(f"  {name:<12} {s['rows']:>9} rows {s['rate_hz']:>9.2f} Hz{nom} {s['duration_s']:>9.2f} s  "
                      f"{', '.join(s['fields'])}" + (f"  [{extra}]" if extra else ""))
+    sources = d.get("sources") or []
+    if len(sources) > 1:
+        from .align import summarize_alignment
+
+        for src in sources:
+            lines.append(f"  source {src['path']} ({src['format']}): {summarize_alignment(src.get('alignment') or {})}")
     for c in rep.get("conversions", []):
         lines.append(f"  converted: {c}")
     for i in d.get("issues", []):
