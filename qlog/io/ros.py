@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from rosbags.interfaces import Nodetype
 
 from .. import rotations as rot
 from ..errors import QlogError
@@ -368,11 +369,10 @@ def field_paths(typestore: Any, msgtype: str) -> frozenset[str]:
         for name, (node, arg) in typestore.fielddefs[t][1]:
             path = prefix + name
             out.add(path)
-            sub = arg if node == 2 else arg[0] if node in (3, 4) else None
-            if node == 2:
+            if node == Nodetype.NAME:
                 walk(arg, path + ".", depth + 1)
-            elif sub is not None and sub[0] == 2:
-                walk(sub[1], path + ".", depth + 1)
+            elif node in (Nodetype.ARRAY, Nodetype.SEQUENCE) and arg[0][0] == Nodetype.NAME:
+                walk(arg[0][1], path + ".", depth + 1)
 
     walk(msgtype, "", 0)
     return frozenset(out)

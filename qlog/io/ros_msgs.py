@@ -10,6 +10,7 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Any
 
+from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 
 DEFINITIONS: dict[str, str] = {
@@ -130,11 +131,7 @@ def _referenced(fielddefs: dict[str, Any], name: str) -> set[str]:
         if t in out or t not in fielddefs:
             continue
         out.add(t)
-        for _, (node, arg) in fielddefs[t][1]:
-            if node == 2:
-                stack.append(arg)
-            elif node in (3, 4) and arg[0][0] == 2:
-                stack.append(arg[0][1])
+        stack.extend(r for _, desc in fielddefs[t][1] if (r := _ref(desc)) is not None)
     return out
 
 
@@ -163,8 +160,8 @@ def typestore_for(msgtype: str, text: str, encoding: str, distro: str = "humble"
             ts.register(typs)
             missing: set[str] = set()
             for t in list(ts.fielddefs):
-                for _, (node, arg) in ts.fielddefs[t][1]:
-                    ref = arg if node == 2 else arg[0][1] if node in (3, 4) and arg[0][0] == 2 else None
+                for _, desc in ts.fielddefs[t][1]:
+                    ref = _ref(desc)
                     if ref and ref not in ts.fielddefs:
                         missing |= _referenced(base.fielddefs, ref)
             if missing:
@@ -181,12 +178,18 @@ def _complete(fielddefs: dict[str, Any], name: str) -> bool:
     """Every type ``name`` refers to (recursively) is defined."""
     if name not in fielddefs:
         return True                       # not defined here at all: the caller reports it unknown
-    for t in _referenced(fielddefs, name):
-        for _, (node, arg) in fielddefs[t][1]:
-            ref = arg if node == 2 else arg[0][1] if node in (3, 4) and arg[0][0] == 2 else None
-            if ref is not None and ref not in fielddefs:
-                return False
-    return True
+    return all(r is None or r in fielddefs for t in _referenced(fielddefs, name)
+               for _, desc in fielddefs[t][1] for r in (_ref(desc),))
+
+
+def _ref(desc: Any) -> str | None:
+    """The message type a field refers to (itself, or as array / sequence element), if any."""
+    node, arg = desc
+    if node == Nodetype.NAME:
+        return arg
+    if node in (Nodetype.ARRAY, Nodetype.SEQUENCE) and arg[0][0] == Nodetype.NAME:
+        return arg[0][1]
+    return None
 
 
 def _parse_msg(text: str, msgtype: str) -> dict[str, Any]:

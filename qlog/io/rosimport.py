@@ -24,7 +24,7 @@ from .cdr_fast import RawBatch, Strings, decode
 from .ros import Converter, Extracted, converter_for, derive_motion, field_paths, is_reference_topic
 
 CLOCK_JUMP_S = 1.0
-"""Header stamps and log time disagreeing by more than this between consecutive messages is a clock jump."""
+"""A message-clock step this large that log time does not share is a clock jump."""
 
 STREAMS = ("imu", "odometry", "motors")
 
@@ -281,7 +281,9 @@ class TopicLog:
             if unset.any():
                 st = np.where(unset, log_ns, st)
                 how += f" ({int(unset.sum())} unset stamps took log time)"
-        mismatch = np.abs(np.diff(st) - np.diff(log_ns)) > jump_ns
+        d_st = np.diff(st)
+        # the message clock steps and log time does not (a recorder stall is the reverse)
+        mismatch = (np.abs(d_st) > jump_ns) & (np.abs(d_st - np.diff(log_ns)) > jump_ns)
         if mismatch.any() and not np.any(np.diff(log_ns) < -jump_ns):
             n = int(np.count_nonzero(mismatch))
             issues.append(Issue("clock_jump", f"{n} jump(s) of the message clock against log time; "
