@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
+from .atomic import write_json_atomic
 from .errors import QlogError
 from .io import load
 from .io.store import save_flight
@@ -61,10 +63,7 @@ def sample_sources(root: Path) -> list[dict[str, Any]]:
 
 
 def _write_json(path: Path, obj: Any) -> Path:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, allow_nan=False, default=str), encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    return write_json_atomic(path, obj, default=str)
 
 
 class _Steps:

@@ -79,5 +79,5 @@ class Issue:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Issue":
+    def from_dict(cls, d: dict[str, Any]) -> Issue:
         return cls(kind=str(d["kind"]), message=str(d["message"]), where=str(d.get("where", "")))

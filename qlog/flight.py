@@ -9,8 +9,9 @@ column names come from ``schemas/flight.schema.json``.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -92,18 +93,18 @@ class Stream:
         """The present array fields by name (``t_s`` excluded)."""
         return {n: getattr(self, n) for n in self.field_names() if getattr(self, n) is not None}
 
-    def take(self, index: np.ndarray | slice) -> "Stream":
+    def take(self, index: np.ndarray | slice) -> Stream:
         """A new stream of the selected samples (index must keep time increasing)."""
         kw = {n: (None if a is None else a[index]) for n, a in
               ((n, getattr(self, n)) for n in self.field_names())}
         return type(self)(self.t_s[index], attrs=self.attrs, **kw)
 
-    def window(self, t0_s: float, t1_s: float) -> "Stream":
+    def window(self, t0_s: float, t1_s: float) -> Stream:
         """Samples with t0_s <= t < t1_s."""
         i0, i1 = np.searchsorted(self.t_s, [t0_s, t1_s], side="left")
         return self.take(slice(int(i0), int(i1)))
 
-    def shifted(self, dt_s: float) -> "Stream":
+    def shifted(self, dt_s: float) -> Stream:
         """The same samples with ``dt_s`` added to every stamp."""
         return dataclasses.replace(self, t_s=self.t_s + dt_s)
 
@@ -229,7 +230,7 @@ class Source:
         return d
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "Source":
+    def from_dict(cls, d: Mapping[str, Any]) -> Source:
         return cls(**{k: d[k] for k in ("path", "sha256", "format", "importer", "importer_version")},
                    offset_s=float(d.get("offset_s", 0.0)), alignment=dict(d.get("alignment", {})))
 
@@ -303,7 +304,7 @@ class Flight:
         t0, t1 = self.t_range_s
         return t1 - t0
 
-    def with_streams(self, **streams: Stream | None) -> "Flight":
+    def with_streams(self, **streams: Stream | None) -> Flight:
         """A new flight with streams added, replaced or (value None) removed."""
         new = dict(self.streams)
         for k, v in streams.items():
@@ -313,13 +314,13 @@ class Flight:
                 new[k] = v
         return Flight(self.meta, new)
 
-    def with_meta(self, **changes: Any) -> "Flight":
+    def with_meta(self, **changes: Any) -> Flight:
         return Flight(dataclasses.replace(self.meta, **changes), self.streams)
 
-    def add_issues(self, *issues: Issue) -> "Flight":
+    def add_issues(self, *issues: Issue) -> Flight:
         return self.with_meta(issues=self.meta.issues + tuple(issues))
 
-    def window(self, t0_s: float, t1_s: float) -> "Flight":
+    def window(self, t0_s: float, t1_s: float) -> Flight:
         """All streams restricted to t0_s <= t < t1_s (empty streams dropped)."""
         new = {k: s.window(t0_s, t1_s) for k, s in self.streams.items()}
         return Flight(self.meta, {k: s for k, s in new.items() if len(s)})

@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 from .errors import QlogError, UnknownFormatError
 from .flight import Flight
 from .io import detect, load
 from .io.store import save_flight
 from .progress import terminal_progress
-from .vehicle import load_vehicle
 from .summary import describe
+from .vehicle import load_vehicle
 
 
 def load_sources(srcs: str | Path | Sequence[str | Path], vehicle: str | Path | None = None,

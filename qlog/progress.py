@@ -7,7 +7,7 @@ passes :func:`terminal_progress`, which draws on stderr only when it is a TTY.
 from __future__ import annotations
 
 import sys
-from typing import Callable
+from collections.abc import Callable
 
 ProgressFn = Callable[[int, int], None]
 

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 from typing import Any
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_schema(name: str) -> dict[str, Any]:
     """Parsed JSON of ``schemas/NAME`` (shipped inside the package as qlog/schemas)."""
     text = resources.files("qlog").joinpath("schemas", name).read_text(encoding="utf-8")

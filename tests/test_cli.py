@@ -96,4 +96,4 @@ def test_ci_runs_exactly_the_readme_test_command():
     ci = (ROOT / ".ci" / "run").read_text()
     cmd = [line for line in ci.splitlines() if line and not line.startswith(("#", "set ", "cd "))]
     assert len(cmd) == 1
-    assert cmd[0] in re.findall(r"```sh\n(.*?)\n```", readme, re.S)
+    assert cmd[0] in re.findall(r"```sh\n(.*?)\n```", readme, re.DOTALL)

@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from ..atomic import write_json_atomic
 from ..errors import FormatError, SchemaError
 from ..models import BayesianLinearRegression, FeatureSpec, SparseSpectrumGP
 from ..models._base import check_is_fitted
@@ -142,20 +141,7 @@ def save_model(model: Any, path: str | Path, *, spec: FeatureSpec | None = None,
         JSON-able training information (flights, hold-out figures, ...).
     """
     doc = model_to_dict(model, spec, target, meta)
-    dest = Path(path)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(doc, fh, indent=1, allow_nan=False)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, dest)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return dest
+    return write_json_atomic(path, doc)
 
 
 def export(model: Any, path: str | Path, **options: Any) -> list[Path]:

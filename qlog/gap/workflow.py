@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..atomic import write_text_atomic
 from ..effects import EFFECTS
 from ..flight import Flight
 from ..vehicle import Vehicle, load_vehicle
@@ -34,12 +34,6 @@ def _channel_errors(prob: Problem, fit: Fit) -> dict[str, np.ndarray]:
 
 def _heldout_gaps(prob: Problem, fit: Fit) -> dict[str, float]:
     return {c: _rms(e, prob.split.test) for c, e in _channel_errors(prob, fit).items()}
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 def _excluded(vehicle: Vehicle, prep_commanded: bool) -> dict[str, str]:
@@ -153,7 +147,7 @@ def run_gap(flight: Flight, vehicle: Vehicle | str | Path, max_effects: int = 3,
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         fitted_path = out / "vehicle.fitted.toml"
-        _write_text_atomic(fitted_path, fitted_vehicle.to_toml())
+        write_text_atomic(fitted_path, fitted_vehicle.to_toml())
 
     errs_base = _channel_errors(prob, sel.rungs[0])
     loc = localise(model, {c: -e for c, e in errs_base.items()}, prep.mask, tau0)

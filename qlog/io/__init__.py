@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
-from typing import Any, Mapping
+from typing import Any
 
 from ..errors import FormatError, QlogError, UnknownFormatError
 from ..flight import Flight

@@ -15,7 +15,7 @@ from qlog.rotations import normalize
 def full_flight(n=50, rotors=4):
     rng = np.random.default_rng(3)
     t = np.cumsum(rng.uniform(0.001, 0.002, n))
-    v3 = lambda: rng.normal(size=(n, 3))  # noqa: E731
+    v3 = lambda: rng.normal(size=(n, 3))
     streams = {
         "imu": Imu(t, gyro_b_rad_s=v3(), accel_b_m_s2=v3(), attrs={"role": "raw"}),
         "imu_2": Imu(t[::2], gyro_b_rad_s=v3()[::2]),
@@ -77,7 +77,7 @@ def test_overwrite_is_atomic_and_leaves_no_temp(tmp_path):
 
 def test_interrupted_save_does_not_load(tmp_path, monkeypatch):
     f = full_flight()
-    import qlog.io.store as store
+    from qlog.io import store
 
     def boom(*a, **k):
         raise KeyboardInterrupt
