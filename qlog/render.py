@@ -155,7 +155,8 @@ def gap_text(d: dict[str, Any]) -> str:
     if d.get("not_identifiable"):
         lines.append(f"  not identifiable from this flight: {', '.join(map(str, d['not_identifiable']))}")
     for ch, u in (d.get("unexplained") or {}).items():
-        lines.append(f"  left over ({ch}): {u}")
+        if u is not None:
+            lines.append(f"  left over ({ch}): {u}")
     if d.get("vehicle_fitted"):
         lines.append(f"  fitted vehicle: {d['vehicle_fitted']}")
     return "\n".join(lines)
