@@ -48,6 +48,7 @@ from scipy.signal import butter, sosfiltfilt
 from . import rotations as rot
 from .errors import QlogError
 from .flight import Flight, Stream
+from .jsonable import to_jsonable
 from .timebase import contiguous_runs, estimate_rate, map_time, resample, uniform_grid, unmap_time
 from .units import GRAVITY_W_M_S2
 
@@ -230,7 +231,7 @@ class Alignment:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able: ``method``, ``offset_s``, ``drift_ppm`` and the details."""
-        return _jsonable({"method": self.method, "offset_s": self.offset_s, "drift_ppm": self.drift_ppm,
+        return to_jsonable({"method": self.method, "offset_s": self.offset_s, "drift_ppm": self.drift_ppm,
                           **self.details})
 
 
@@ -736,7 +737,7 @@ def align_flights(primary: Flight, other: Flight, *, lowpass_hz: float = LOWPASS
         "misfit_ratio": misfit, "lobe_width_ms": pk.lobe_width_ms, "significance": pk.significance,
         "confidence": pk.ncc * (1.0 - 1.0 / misfit) if misfit else pk.ncc, **info, "drift_applied": applied,
     }
-    return Alignment("cross-correlation", float(o), 1e6 * float(d), _jsonable(details))
+    return Alignment("cross-correlation", float(o), 1e6 * float(d), to_jsonable(details))
 
 
 def summarize_alignment(d: Mapping[str, Any]) -> str:
@@ -767,15 +768,3 @@ def _name(flight: Flight, default: str) -> str:
     return flight.meta.name or default
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    return x

@@ -31,6 +31,7 @@ import pyarrow.parquet as pq
 from .. import __version__
 from ..errors import FormatError, Issue, SchemaError
 from ..flight import STREAM_TYPES, Flight, FlightMeta, Source, Stream, kind_of
+from ..jsonable import to_jsonable
 from ..schema import field_columns, flight_schema
 
 NAME = "flight"
@@ -47,18 +48,6 @@ def detect(path: Path) -> bool:
         return json.loads(m.read_text(encoding="utf-8")).get("schema") == "qlog.flight"
     except (OSError, ValueError):
         return False
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
 
 
 def _table(s: Stream) -> pa.Table:
@@ -80,8 +69,8 @@ def manifest_of(flight: Flight) -> dict[str, Any]:
     return {
         "schema": "qlog.flight", "version": VERSION, "qlog_version": __version__, "name": m.name,
         "t0_ns": int(m.t0_ns), "clock": m.clock, "vehicle": m.vehicle,
-        "sources": [s.to_dict() for s in m.sources], "report": _jsonable(dict(m.report)),
-        "issues": [i.to_dict() for i in m.issues], "params": _jsonable(dict(m.params)),
+        "sources": [s.to_dict() for s in m.sources], "report": to_jsonable(dict(m.report)),
+        "issues": [i.to_dict() for i in m.issues], "params": to_jsonable(dict(m.params)),
         "segments": [list(map(float, s)) for s in m.segments], "streams": {},
     }
 
@@ -107,7 +96,7 @@ def save_flight(flight: Flight, path: str | Path) -> Path:
             widths = {a.shape[1] for a in arrays.values() if a.ndim == 2 and s.kind == "motors"}
             manifest["streams"][name] = {
                 "file": fname, "kind": s.kind, "rows": len(s), "fields": list(arrays),
-                "width": widths.pop() if widths else None, "attrs": _jsonable(dict(s.attrs)),
+                "width": widths.pop() if widths else None, "attrs": to_jsonable(dict(s.attrs)),
                 "sha256": _sha256(tmp / fname),
             }
         with open(tmp / MANIFEST, "w", encoding="utf-8") as fh:

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..errors import MissingDataError
 from ..flight import Flight, Imu, Motors
+from ..jsonable import to_jsonable
 from .notch import bank_metrics, design_comparison, design_notch
 from .notch_bands import BandPower, complementary_table, fold_hz, notch_centres
 from .notch_kernel import notch_cascade, rpm_to_notch_freqs, smooth_rpm
@@ -300,27 +301,12 @@ def notch_analysis(
                                             fold_aliased=fold_aliased, fold_min_hz=fmin_fold)
     sig = NotchSignals(t, fs, tuple(axes), raw, filtered, f_dyn, np.asarray(f_static), line_hz, harmonics,
                        n_mot, q, formula, offset)
-    return NotchAnalysis(_jsonable(report), sig)
+    return NotchAnalysis(to_jsonable(report), sig)
 
 
 def notch_report(flight: Flight, **kwargs: Any) -> dict[str, Any]:
     """The JSON-able report of :func:`notch_analysis` (same keyword arguments)."""
     return notch_analysis(flight, **kwargs).report
-
-
-def _jsonable(v: Any) -> Any:
-    """NaN / inf -> None and numpy scalars -> Python, so ``json.dumps(..., allow_nan=False)`` works."""
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, (np.floating, float)):
-        return float(v) if np.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
 
 
 def _db(e_before: float, e_after: float) -> float:

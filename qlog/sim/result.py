@@ -12,6 +12,7 @@ import numpy as np
 
 from ..atomic import write_text_atomic
 from ..flight import Flight
+from ..jsonable import to_jsonable
 from ..vehicle import Vehicle, vehicle_from_dict
 
 SAVE_FORMATS = ("sdlog", "flight")
@@ -97,7 +98,7 @@ class SimResult:
         vehicle_path = out / "vehicle.toml"
         _write_text(vehicle_path, self.vehicle.to_toml())
         truth_path = out / "truth.json"
-        _write_text(truth_path, json.dumps(_jsonable(truth), indent=1, allow_nan=False) + "\n")
+        _write_text(truth_path, json.dumps(to_jsonable(truth), indent=1, allow_nan=False) + "\n")
         return [log, vehicle_path, truth_path]
 
 
@@ -105,15 +106,3 @@ def _write_text(path: Path, text: str) -> None:
     write_text_atomic(path, text)
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, Mapping):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, Path):
-        return str(x)
-    return x
