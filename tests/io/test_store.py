@@ -129,3 +129,9 @@ def test_foreign_columns_rejected(tmp_path):
     (d / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(SchemaError, match="'warp' is not in the battery schema"):
         load_flight(d)
+
+
+def test_nan_parameter_saves_as_null(tmp_path):
+    f = full_flight().with_meta(params={"IMU_GYRO_CUTOFF": float("nan"), "MC_ROLL_P": 6.5})
+    save_flight(f, tmp_path / "x.qlog")
+    assert load_flight(tmp_path / "x.qlog").meta.params == {"IMU_GYRO_CUTOFF": None, "MC_ROLL_P": 6.5}
