@@ -25,6 +25,11 @@ from .summary import describe
 
 LOG_NAMES = ("flight.bin", "flight.qlog", "flight.mcap", "flight.bag", "flight.ulg", "flight_ros2")
 REAL_DEMO_LOG = "betaflight/bf420_kakutef7_AR8_1khz_LOG00037.BFL"
+REAL_IMPORTS = ("ulog/px4_sitl_quad_flight_sample_px4_events.ulg",
+                "rosbag1/asl_jay_mavros_imu_attsetpoint_2017-04-10-10-09-32.bag",
+                "mcap/cubs2_sportcub_fixedwing_qualisys_cub_stabilize_2025_11_13.mcap",
+                "ardupilot/arducopter368_pixhawk1_quad_indoor_beacons_dataflash-sample-3.bin")
+"""Real public logs (one per other format) the demo imports when ../shared/data/real is present."""
 DEMO_RECORDING = "qlog-demo"
 """One recording id for every part of demo.rrd, so parts from different sample flights share one file."""
 
@@ -140,6 +145,10 @@ def run_demo(output: str | Path, samples: str | Path | None = None,
     real = find_real(REAL_DEMO_LOG)
     if real is not None:
         _real_log(st, real)
+        for rel in REAL_IMPORTS:
+            p = find_real(rel)
+            if p is not None:
+                _real_import(st, p)
     else:
         st.add("real log", f"skipped: {REAL_DEMO_LOG} not found under ../shared/data/real", [])
     for step in extra_steps:
@@ -192,6 +201,16 @@ def _params(p: dict[str, Any]) -> str:
 
 def _fmt3(v) -> str:
     return "[" + ", ".join(f"{x:.3f}" for x in v) + "]"
+
+
+def _real_import(st: _Steps, path: Path) -> None:
+    flight = load(path)
+    d = describe(flight, str(path))
+    dest = st.out / f"real_{path.stem[:40]}.qlog"
+    save_flight(flight, dest)
+    rates = ", ".join(f"{k} {v['rate_hz']:.0f} Hz" for k, v in d["streams"].items())
+    st.add(f"real {d['format']} log", f"{path.name}: {d['status']}, {d['duration_s']:.1f} s, "
+           f"{len(flight.meta.segments)} flight(s): {rates}", [dest])
 
 
 def _real_log(st: _Steps, path: Path) -> None:
