@@ -31,3 +31,11 @@ def real_file(rel: str) -> Path:
 def real():
     """Fixture form of :func:`real_file`."""
     return real_file
+
+
+# Every property test is derandomized: the README's test command gives the same examples on every run
+# (issue 12). Failures found once stay found because the examples do not change.
+from hypothesis import settings as _hyp_settings  # noqa: E402
+
+_hyp_settings.register_profile("qlog", derandomize=True, database=None, print_blob=True)
+_hyp_settings.load_profile("qlog")

@@ -33,7 +33,7 @@ from .rosimport import TopicLog, one_line
 NAME = "rosbag1"
 MAGIC = b"#ROSBAG V2.0\n"
 _OP_MSG, _OP_BAGHEADER, _OP_INDEX, _OP_CHUNK, _OP_CHUNKINFO, _OP_CONN = 2, 3, 4, 5, 6, 7
-_DAMAGE = (ReaderError, struct.error, EOFError, UnicodeDecodeError, OverflowError, MemoryError, ValueError)
+_DAMAGE = (ReaderError, struct.error, EOFError, UnicodeDecodeError, OverflowError, MemoryError, ValueError, OSError)
 """What parsing damaged bytes raises."""
 REINDEX_HINT = "reindex it with `rosbag reindex FILE` (ROS 1) for tools that need the index"
 
