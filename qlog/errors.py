@@ -12,7 +12,9 @@ from typing import Any
 
 
 class QlogError(Exception):
-    """Bad user data. The CLI prints ``str(err)`` as one line and exits 1."""
+    """Bad user data. The CLI prints ``str(err)`` as one line and exits with :attr:`exit_code` (1)."""
+
+    exit_code = 1
 
 
 class FormatError(QlogError):
@@ -50,6 +52,19 @@ class VehicleError(QlogError):
 
 class MissingDataError(QlogError):
     """A pipeline needs a stream or setting the flight does not have."""
+
+
+class OutputError(QlogError):
+    """An output path cannot be written: a file where a folder is needed, a folder where a file is
+    needed, no permission, a name too long. Bad usage: the CLI exits 2 and nothing is lost."""
+
+    exit_code = 2
+
+    @classmethod
+    def from_os(cls, path: Any, err: OSError) -> OutputError:
+        """One line from the OS error: ``cannot write PATH: REASON``."""
+        reason = err.strerror or type(err).__name__
+        return cls(f"cannot write {path}: {reason}")
 
 
 class MissingDependencyError(QlogError):
