@@ -9,6 +9,10 @@ The library is the product; ``qlog.cli`` is a thin adapter over it::
 
 from __future__ import annotations
 
+from ._numba_cache import configure as _configure_numba
+
+_configure_numba()  # before any kernel module is imported: numba picks cache folders while decorating
+
 from .errors import FormatError, Issue, QlogError, SchemaError, UnknownFormatError, VehicleError
 from .flight import Battery, Flight, FlightMeta, Imu, Motors, Odometry, Reference, Source, Stream, Thrust
 

@@ -299,13 +299,14 @@ def _jit() -> Callable[..., Any] | None:
     The helpers are registered as jitable (they stay plain Python functions for the fallback path).
     """
     try:
-        import numba
         from numba.extending import register_jitable
+
+        from .._numba_cache import njit
     except ImportError:
         return None
     for f in _PY_FUNCS:
         register_jitable(f)
-    return numba.njit(cache=True, nogil=True)(decode_log)
+    return njit(cache=True, nogil=True)(decode_log)
 
 
 DECODER: Callable[..., Any] | None = None

@@ -28,9 +28,9 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from numba import njit
 from scipy import signal
 
+from .._numba_cache import njit
 from ..flight import Imu, Motors, Thrust
 from .notch_firmware import betaflight_rpm_bank
 

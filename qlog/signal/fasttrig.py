@@ -20,7 +20,8 @@ The coefficients are module constants so the C emitter prints the same numbers.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from .._numba_cache import njit
 
 __all__ = [
     "PI_F32",

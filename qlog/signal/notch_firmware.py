@@ -30,8 +30,8 @@ Versions followed (read from the projects' sources):
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from .._numba_cache import njit
 from .fasttrig import cos_approx_core, sin_approx_core
 
 __all__ = ["ardupilot_harmonic_bank", "betaflight_rpm_bank", "px4_dnf_bank"]

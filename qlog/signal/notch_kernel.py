@@ -24,8 +24,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from .._numba_cache import njit
 from .fasttrig import _CONSTS32, _CONSTS64, cos_approx_core, sin_approx_core, tan_approx_core
 from .notch import design_notch
 
