@@ -64,7 +64,7 @@ def readonly(tmp_path):
     if os.geteuid() == 0:
         if shutil.which("setpriv") is None:
             pytest.skip("running as root without setpriv: cannot make a folder unwritable to a child")
-        probe = subprocess.run([*DROP_DAC, "true"], capture_output=True)
+        probe = subprocess.run([*DROP_DAC, "true"], capture_output=True, check=False)
         if probe.returncode != 0:
             pytest.skip(f"setpriv cannot drop capabilities here: {probe.stderr.decode().strip()}")
     site, home = tmp_path / "site", tmp_path / "home"
@@ -79,7 +79,7 @@ def readonly(tmp_path):
         env.update(PYTHONPATH=str(site), HOME=str(home), **env_extra)
         prefix = DROP_DAC if os.geteuid() == 0 else []
         return subprocess.run([*prefix, sys.executable, "-c", CHILD, str(site)], capture_output=True,
-                              text=True, env=env, cwd=tmp_path, timeout=300)
+                              text=True, env=env, cwd=tmp_path, timeout=300, check=False)
 
     yield run
     _thaw(site)

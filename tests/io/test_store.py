@@ -1,13 +1,20 @@
+import errno
 import json
 import os
+import platform
 import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import qlog
-from qlog.errors import Issue, SchemaError
+from qlog.errors import Issue, OutputError, SchemaError
 from qlog.flight import Battery, Flight, FlightMeta, Imu, Motors, Odometry, Reference, Source, Thrust
+from qlog.io import store
 from qlog.io.store import load_flight, save_flight
 from qlog.rotations import normalize
 
@@ -92,9 +99,11 @@ def test_interrupted_save_does_not_load(tmp_path, monkeypatch):
 def test_refuses_to_overwrite_non_flight(tmp_path):
     (tmp_path / "x.qlog").mkdir()
     (tmp_path / "x.qlog" / "precious.txt").write_text("keep me")
-    with pytest.raises(qlog.QlogError, match="refusing to overwrite"):
+    with pytest.raises(OutputError, match="is not a saved qlog flight .*refusing to overwrite"):
         save_flight(full_flight(), tmp_path / "x.qlog")
+    assert os.listdir(tmp_path / "x.qlog") == ["precious.txt"]
     assert (tmp_path / "x.qlog" / "precious.txt").read_text() == "keep me"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.qlog"]
 
 
 def test_damaged_flight_is_schema_error(tmp_path):
@@ -135,3 +144,158 @@ def test_nan_parameter_saves_as_null(tmp_path):
     f = full_flight().with_meta(params={"IMU_GYRO_CUTOFF": float("nan"), "MC_ROLL_P": 6.5})
     save_flight(f, tmp_path / "x.qlog")
     assert load_flight(tmp_path / "x.qlog").meta.params == {"IMU_GYRO_CUTOFF": None, "MC_ROLL_P": 6.5}
+
+
+# --- overwriting, refusing, cleaning up (issue 12) ---
+
+def _dead_pid() -> int:
+    """The PID of a process that has exited and been reaped."""
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def _temp(dest, pid, host=None, age_s=0.0, kind="tmp"):
+    host = host or store._HOST
+    p = dest.parent / f".{dest.name}.{pid}@{host}.{int(time.time() - age_s)}-abcdef.{kind}"
+    p.mkdir()
+    (p / "imu.parquet").write_bytes(b"partial")
+    return p
+
+
+def _no_exchange(src, dst, flags):
+    raise OSError(errno.EINVAL, "Invalid argument", str(src))
+
+
+def test_refuses_a_regular_file(tmp_path):
+    (tmp_path / "x.qlog").write_text("a user's file")
+    with pytest.raises(OutputError, match="is a file, not a saved qlog flight; refusing") as e:
+        save_flight(full_flight(), tmp_path / "x.qlog")
+    assert e.value.exit_code == 2
+    assert (tmp_path / "x.qlog").read_text() == "a user's file"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.qlog"]
+
+
+def test_empty_folder_is_replaced(tmp_path):
+    (tmp_path / "x.qlog").mkdir()
+    save_flight(full_flight(), tmp_path / "x.qlog")
+    assert_flights_equal(full_flight(), load_flight(tmp_path / "x.qlog"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.qlog"]
+
+
+@pytest.mark.parametrize("where", ["parent_is_file", "name_too_long", "permission"])
+def test_os_errors_are_output_errors_and_leave_nothing(tmp_path, monkeypatch, where):
+    (tmp_path / "file.txt").write_text("x")
+    dest = {"parent_is_file": tmp_path / "file.txt" / "x.qlog", "permission": tmp_path / "a" / "b" / "x.qlog",
+            "name_too_long": tmp_path / ("n" * 300 + ".qlog")}[where]
+    if where == "permission":  # root ignores folder modes: refuse the temporary folder instead
+        real_mkdir = os.mkdir
+
+        def mkdir(p, *a, **k):
+            if Path(p).name.startswith(".x.qlog."):
+                raise PermissionError(errno.EACCES, "Permission denied", str(p))
+            return real_mkdir(p, *a, **k)
+
+        monkeypatch.setattr(os, "mkdir", mkdir)
+    with pytest.raises(OutputError, match=r"cannot write .*: (Not a directory|File exists|File name too long|"
+                                          r"Permission denied)") as e:
+        save_flight(full_flight(), dest)
+    assert e.value.exit_code == 2 and "\n" not in str(e.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]
+
+
+def test_stale_temporaries_removed_live_ones_kept(tmp_path):
+    dest = tmp_path / "x.qlog"
+    save_flight(full_flight(), dest)
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        dead = _temp(dest, _dead_pid())
+        old_live = _temp(dest, sleeper.pid, age_s=store.STALE_AFTER_S + 60)
+        foreign_old = _temp(dest, 1, host="000000", age_s=store.STALE_AFTER_S + 60)
+        keep = [_temp(dest, sleeper.pid), _temp(dest, os.getpid()), _temp(dest, 1, host="000000"),
+                _temp(tmp_path / "y.qlog", _dead_pid())]
+        (tmp_path / ".x.qlog.abcdefgh.tmp").mkdir()  # not this scheme's name: not ours to judge
+        keep.append(tmp_path / ".x.qlog.abcdefgh.tmp")
+        load_flight(dest)  # loading never deletes
+        assert dead.exists() and old_live.exists()
+        save_flight(full_flight().with_meta(name="g"), dest)
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    assert not dead.exists() and not old_live.exists() and not foreign_old.exists()
+    assert all(p.exists() for p in keep)
+    assert load_flight(dest).meta.name == "g"
+
+
+def test_in_place_fallback(tmp_path, monkeypatch):
+    """Where folders cannot be swapped, streams move into the flight folder and the manifest is replaced."""
+    dest = tmp_path / "x.qlog"
+    f, g = full_flight(), full_flight(n=70).with_streams(imu_2=None).with_meta(name="g")
+    save_flight(f, dest)
+    monkeypatch.setattr(store, "_renameat2", _no_exchange)
+    save_flight(g, dest)
+    assert_flights_equal(g, load_flight(dest))
+    names = sorted(os.listdir(dest))
+    assert len(names) == len(g.streams) + 1 and all(n.count(".") == 3 for n in names if n != "manifest.json")
+    save_flight(f, dest)  # the files of the previous in-place save go too
+    assert_flights_equal(f, load_flight(dest))
+    assert len(os.listdir(dest)) == len(f.streams) + 1
+    monkeypatch.undo()
+    save_flight(g, dest)
+    assert_flights_equal(g, load_flight(dest))
+    assert sorted(os.listdir(dest)) == sorted([f"{k}.parquet" for k in g.streams] + ["manifest.json"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.qlog"]
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="renameat2 is Linux's")
+@pytest.mark.parametrize("use_libc", [True, False])
+def test_renameat2_exchanges_folders(tmp_path, use_libc):
+    """Both ways in: glibc's renameat2 and the raw system call (for C libraries without the wrapper)."""
+    if not use_libc and platform.machine().lower() not in store._SYS_RENAMEAT2:
+        pytest.skip(f"no renameat2 system call number known for {platform.machine()}")
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    (tmp_path / "a" / "A").touch()
+    call = store._renameat2_call(use_libc)
+    assert call(os.fsencode(tmp_path / "a"), os.fsencode(tmp_path / "b"), store._RENAME_EXCHANGE) == 0
+    assert os.listdir(tmp_path / "b") == ["A"] and os.listdir(tmp_path / "a") == []
+
+
+def test_symlink_is_written_through(tmp_path):
+    (tmp_path / "real").mkdir()
+    (tmp_path / "link.qlog").symlink_to(tmp_path / "real" / "x.qlog")
+    save_flight(full_flight(), tmp_path / "link.qlog")
+    save_flight(full_flight().with_meta(name="g"), tmp_path / "link.qlog")
+    assert (tmp_path / "link.qlog").is_symlink() and load_flight(tmp_path / "link.qlog").meta.name == "g"
+    assert sorted(os.listdir(tmp_path / "real")) == ["x.qlog"]
+
+
+def test_folder_replaced_during_save_is_swapped_back(tmp_path, monkeypatch):
+    """Checked as a flight, then replaced by a user's folder before the swap: the folder is kept."""
+    dest = tmp_path / "x.qlog"
+    dest.mkdir()
+    (dest / "precious.txt").write_text("keep me")
+    monkeypatch.setattr(store, "_check_target", lambda target, shown: True)
+    with pytest.raises(OutputError, match="replaced by something that is not a saved qlog flight"):
+        save_flight(full_flight(), dest)
+    assert os.listdir(dest) == ["precious.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.qlog"]
+
+
+def test_folder_left_by_a_killed_in_place_save_is_replaced(tmp_path):
+    dest = tmp_path / "x.qlog"
+    dest.mkdir()
+    (dest / f"imu.{_dead_pid()}@{store._HOST}.{int(time.time())}-abcdef.parquet").write_bytes(b"partial")
+    save_flight(full_flight(), dest)
+    assert_flights_equal(full_flight(), load_flight(dest))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.qlog"]
+
+
+def test_manifest_naming_a_file_outside_is_schema_error(tmp_path):
+    d = tmp_path / "x.qlog"
+    save_flight(full_flight(), d)
+    m = json.loads((d / "manifest.json").read_text())
+    m["streams"]["imu"]["file"] = "../x.qlog/imu.parquet"
+    (d / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(SchemaError, match="not a plain file name"):
+        load_flight(d)
