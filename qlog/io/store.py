@@ -205,6 +205,7 @@ def _write_and_commit(flight: Flight, tmp: Path, target: Path, existed: bool, ow
     manifest = manifest_of(flight)
     os.mkdir(tmp)
     _checkpoint("temp_created")
+    ours = True  # whether tmp holds something this save may delete
     try:
         for name, s in flight.streams.items():
             fname = f"{name}.parquet"
@@ -229,16 +230,33 @@ def _write_and_commit(flight: Flight, tmp: Path, target: Path, existed: bool, ow
             _checkpoint("swapped")
             _fsync_dir(target.parent)
             if not (detect(tmp) or _only_staged(tmp)):  # replaced by someone else since it was checked
-                _swap(tmp, target)
-                _fsync_dir(target.parent)
+                ours = False
+                _swap_back(tmp, target)
+                ours = True
                 raise OutputError(f"{target}: replaced by something that is not a saved qlog flight "
                                   "during the save; left as it is")
         else:
             _commit_in_place(tmp, target, manifest, owner)
     finally:
-        # the new flight when the save failed, the old one after a swap, empty after step 3
-        _rmtree(tmp)
+        if ours:  # the new flight when the save failed, the old one after a swap, empty after step 3
+            _rmtree(tmp)
     _checkpoint("done")
+
+
+def _swap_back(tmp: Path, target: Path) -> None:
+    """Put back a folder that is not ours; if that fails, move it out of the stale-temporary names."""
+    try:
+        if not _swap(tmp, target):
+            raise OSError(errno.ENOTSUP, "cannot swap the folders back", str(tmp))
+    except OSError:
+        kept = target.with_name(f"{target.name}.kept-{tmp.name.rsplit('.', 2)[-2]}")
+        try:
+            os.rename(tmp, kept)
+        except OSError:
+            kept = tmp
+        raise OutputError(f"{target}: replaced by something that is not a saved qlog flight during the save; "
+                          f"that folder is now at {kept}") from None
+    _fsync_dir(target.parent)
 
 
 def _commit_in_place(tmp: Path, target: Path, manifest: dict[str, Any], owner: str) -> None:

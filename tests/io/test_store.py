@@ -299,3 +299,28 @@ def test_manifest_naming_a_file_outside_is_schema_error(tmp_path):
     (d / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(SchemaError, match="not a plain file name"):
         load_flight(d)
+
+
+def test_folder_that_cannot_be_swapped_back_is_kept(tmp_path, monkeypatch):
+    """The swap back fails too: the user's folder must not be deleted as a temporary."""
+    dest = tmp_path / "x.qlog"
+    dest.mkdir()
+    (dest / "precious.txt").write_text("keep me")
+    monkeypatch.setattr(store, "_check_target", lambda target, shown: True)
+    real = store._renameat2
+    calls = []
+
+    def once(src, dst, flags):
+        calls.append(src)
+        if len(calls) > 1:
+            raise OSError(errno.EIO, "Input/output error", str(src))
+        real(src, dst, flags)
+
+    monkeypatch.setattr(store, "_renameat2", once)
+    with pytest.raises(OutputError, match="that folder is now at .*x.qlog.kept-"):
+        save_flight(full_flight(), dest)
+    kept = [p for p in tmp_path.iterdir() if ".kept-" in p.name]
+    assert len(kept) == 1 and os.listdir(kept[0]) == ["precious.txt"]
+    monkeypatch.undo()
+    save_flight(full_flight(), dest)  # the clean-up of a later save leaves it alone too
+    assert os.listdir(kept[0]) == ["precious.txt"]
