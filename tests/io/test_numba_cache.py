@@ -94,7 +94,7 @@ def test_unwritable_package_caches_in_the_user_cache_folder(readonly, tmp_path):
     assert "sin 0.47942" in r.stdout
     assert f"cache dir {cache / 'qlog' / 'numba'}" in r.stdout
     assert list((cache / "qlog" / "numba").rglob("fasttrig.sin_approx_f64-*.nbi"))
-    assert "chatter" not in r.stderr and "Warning" not in r.stderr, r.stderr
+    assert "chatter" not in r.stderr and "Numba" not in r.stderr, r.stderr
 
 
 def test_nothing_writable_runs_without_caching(readonly, tmp_path):
@@ -105,7 +105,7 @@ def test_nothing_writable_runs_without_caching(readonly, tmp_path):
     assert "package writable" not in r.stdout
     assert "sin 0.47942" in r.stdout
     assert "cache dir None" in r.stdout
-    assert "chatter" not in r.stderr and "Warning" not in r.stderr, r.stderr
+    assert "chatter" not in r.stderr and "Numba" not in r.stderr, r.stderr
 
 
 def test_every_kernel_module_uses_qlogs_njit():
