@@ -204,6 +204,7 @@ def test_os_errors_are_output_errors_and_leave_nothing(tmp_path, monkeypatch, wh
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]
 
 
+@pytest.mark.skipif(os.name != "posix", reason="elsewhere a temporary's owner is judged by its age only")
 def test_stale_temporaries_removed_live_ones_kept(tmp_path):
     dest = tmp_path / "x.qlog"
     save_flight(full_flight(), dest)

@@ -33,6 +33,8 @@ from qlog.io.store import load_flight, save_flight
 
 FLIGHTS = flights()
 
+pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="the kill worker forks")
+
 
 class Worker:
     def __init__(self, folder: Path) -> None:
