@@ -26,7 +26,7 @@ from .cdr_fast import Column, Strings
 DERIVATIVE_HALF_WINDOW_S = 0.02
 """Half-width of the local quadratic fit that differentiates motion-capture poses (±20 ms)."""
 
-REFERENCE_WORDS = ("setpoint", "target", "goal", "reference", "desired", "cmd")
+REFERENCE_WORDS = ("setpoint", "target", "goal", "reference", "desired", "cmd", "initialpose")
 """A pose topic whose name holds one of these is a command, not a measurement: never odometry."""
 
 ARRAY_TYPES = tuple(f"std_msgs/msg/{t}MultiArray" for t in
@@ -48,8 +48,9 @@ class Extracted:
     fields : stream field name -> time-major array, canonical frames and units
     stamp_ns : (N,) int64 message stamps (0 = not set), or None when the message has none
     stamp_source : what ``stamp_ns`` is ("header.stamp", "px4 timestamp")
-    derive : pose only; velocity and body rates still to be differentiated
+    derive : velocity (and, with an orientation, body rates) still to be differentiated from the poses
     aux : per-message helper columns for :attr:`Converter.finish` (not stream fields)
+    issues : (kind, message) field oddities found by :attr:`Converter.finish`, for ``meta.issues``
 
     Extraction is row by row, so it runs on each batch as it is decoded; decisions that need the
     whole topic (how many channels are used) belong in :attr:`Converter.finish`.
@@ -63,6 +64,7 @@ class Extracted:
     conversions: list[str] = field(default_factory=list)
     derive: bool = False
     aux: dict[str, np.ndarray] = field(default_factory=dict)
+    issues: list[tuple[str, str]] = field(default_factory=list)
 
 
 Columns = Mapping[str, Column]
@@ -169,6 +171,38 @@ def _odometry(c: Columns, topic: str, mode: str) -> Extracted:
     return Extracted("odometry", fields, _stamp(c),
                      attrs={"frame_id": world, "child_frame_id": body, "vel_derived": False,
                             "rate_derived": False}, conversions=conv)
+
+
+def _odometry_finish(e: Extracted) -> Extracted:
+    """An orientation never set (all zero, as in robot_localization's test bags): leave it out, keep the rest.
+
+    The twist is in the child frame, so without an orientation it cannot be rotated to world; the world
+    velocity is then differentiated from the positions (when they move), as for motion-capture poses.
+    """
+    q = e.fields.get("q_wb")
+    if q is None or not q.shape[0]:
+        return e
+    with np.errstate(all="ignore"):
+        usable = np.isfinite(q).all(axis=1) & (np.linalg.norm(np.nan_to_num(q), axis=1) > 1e-9)
+    if usable.any():
+        return e
+    del e.fields["q_wb"], e.fields["vel_w_m_s"]
+    e.conversions = [c for c in e.conversions if not c.startswith(("orientation", "twist.linear"))]
+    pos = e.fields["pos_w_m"]
+    rows = np.isfinite(pos).all(axis=1)
+    moves = bool(rows.any() and np.ptp(pos[rows], axis=0).max() > 0)
+    if moves:
+        e.derive = True
+        e.attrs["vel_derived"] = True
+        e.conversions.append("velocity: local quadratic fit over ±20 ms (noncausal) of the positions "
+                             "(orientation unavailable, the child-frame twist cannot be rotated to world)")
+        vel = "velocity differentiated from the positions"
+    else:
+        vel = "velocity unavailable (the twist is in the child frame and the position never changes)"
+    e.issues.append(("orientation_unavailable",
+                     f"pose.pose.orientation is zero in all {q.shape[0]} messages (never set): orientation "
+                     f"left out, position and body rates kept, {vel}"))
+    return e
 
 
 def _pose(prefix: str, child: str | None) -> Callable[[Columns, str, str], Extracted]:
@@ -318,13 +352,16 @@ _ODOM = _needs(*HEADER, "child_frame_id", *(f"pose.pose.position.{k}" for k in "
                *(f"pose.pose.orientation.{k}" for k in "xyzw"),
                *(f"twist.twist.{v}.{k}" for v in ("linear", "angular") for k in "xyz"))
 _POSE = _needs(*HEADER, *(f"pose.position.{k}" for k in "xyz"), *(f"pose.orientation.{k}" for k in "xyzw"))
+_POSE_COV = _needs(*HEADER, *(f"pose.pose.position.{k}" for k in "xyz"),
+                   *(f"pose.pose.orientation.{k}" for k in "xyzw"))
 _TF = _needs(*HEADER, "child_frame_id", *(f"transform.translation.{k}" for k in "xyz"),
              *(f"transform.rotation.{k}" for k in "xyzw"))
 
 CONVERTERS: dict[str, Converter] = {
     "sensor_msgs/msg/Imu": Converter("imu", _IMU, _imu),
-    "nav_msgs/msg/Odometry": Converter("odometry", _ODOM, _odometry),
+    "nav_msgs/msg/Odometry": Converter("odometry", _ODOM, _odometry, _odometry_finish),
     "geometry_msgs/msg/PoseStamped": Converter("odometry", _POSE, _pose("pose", None)),
+    "geometry_msgs/msg/PoseWithCovarianceStamped": Converter("odometry", _POSE_COV, _pose("pose.pose", None)),
     "geometry_msgs/msg/TransformStamped": Converter("odometry", _TF, _pose("transform", "child_frame_id")),
     "mav_msgs/msg/Actuators": Converter("motors", _needs(*HEADER[:2], "angular_velocities", "normalized"),
                                         _actuators),
@@ -381,6 +418,10 @@ def field_paths(typestore: Any, msgtype: str) -> frozenset[str]:
 # ----------------------------------------------------------------------------------------------
 # derived motion (motion capture poses)
 
+DERIVATIVE_GAP_FACTOR = 5.0
+"""A stamp step longer than this many median periods (and than the whole window) ends a fit run."""
+
+
 def local_derivative(t_s: np.ndarray, x: np.ndarray,
                      half_window_s: float = DERIVATIVE_HALF_WINDOW_S) -> np.ndarray:
     """dx/dt by a noncausal local quadratic least-squares fit (Savitzky-Golay on uneven stamps).
@@ -393,35 +434,71 @@ def local_derivative(t_s: np.ndarray, x: np.ndarray,
 
     Returns
     -------
-    (N, d) derivative; windows are shifted inwards at the ends, never padded.
+    (N, d) derivative; windows are shifted inwards at the ends, never padded. A fit never spans a
+    step longer than ``DERIVATIVE_GAP_FACTOR`` median periods and ``2 * half_window_s`` (a gap, or a
+    wild stamp sorted to an end): the runs between such steps are fitted separately, a run of two
+    samples gets their difference quotient and a sample alone in its run gets NaN (undefined).
     """
     t = np.asarray(t_s, dtype=float)
     x = np.asarray(x, dtype=float)
     n = t.size
+    out = np.full(x.shape, np.nan)
     if n < 2:
-        return np.zeros_like(x)
-    dt = float(np.median(np.diff(t)))
-    k = int(min(max(1, round(half_window_s / dt)), (n - 1) // 2)) if n >= 3 else 0
+        return out
+    steps = np.diff(t)
+    if not np.all(steps > 0):
+        raise ValueError("t_s must be strictly increasing")
+    dt = float(np.median(steps))
+    k = max(1, round(half_window_s / dt))
+    cuts = np.flatnonzero(steps > max(DERIVATIVE_GAP_FACTOR * dt, 2.0 * half_window_s)) + 1
+    for lo, hi in zip([0, *cuts.tolist()], [*cuts.tolist(), n]):
+        if hi - lo > 1:
+            out[lo:hi] = _quadratic_slope(t[lo:hi], x[lo:hi], k)
+    return out
+
+
+def _quadratic_slope(t: np.ndarray, x: np.ndarray, k: int) -> np.ndarray:
+    """Slope at every sample of a run (>= 2 samples) from the quadratic fit of its 2k+1 neighbours.
+
+    Each window's stamps are scaled by its own span, so the normal equations are well conditioned
+    whatever the clock's offset or spacing; a window that is still degenerate (stamps clustered far
+    below the span) takes the straight-line least-squares slope, defined for any distinct stamps.
+    """
+    n = t.size
+    k = min(k, (n - 1) // 2)
     if k == 0:
         d = (x[1] - x[0]) / (t[1] - t[0])
         return np.repeat(d[None], n, axis=0)
     w = 2 * k + 1
     start = np.clip(np.arange(n) - k, 0, n - w)
     idx = start[:, None] + np.arange(w)
-    tau = (t[idx] - t[:, None]) / dt                       # (N, w), scaled for conditioning
+    tau = t[idx] - t[:, None]                                   # (N, w)
+    span = np.max(np.abs(tau), axis=1, keepdims=True)
+    tau = tau / span
     a = np.stack([np.ones_like(tau), tau, tau * tau], axis=-1)   # (N, w, 3)
     ata = np.einsum("nwi,nwj->nij", a, a)
     atx = np.einsum("nwi,nwd->nid", a, x[idx])
-    coef = np.linalg.solve(ata, atx)                        # (N, 3, d)
-    return coef[:, 1, :] / dt
+    ok = np.linalg.cond(ata) < 1e8
+    out = np.empty((n, x.shape[1]))
+    if ok.any():
+        out[ok] = np.linalg.solve(ata[ok], atx[ok])[:, 1, :] / span[ok]
+    if not ok.all():
+        tw = tau[~ok] - tau[~ok].mean(axis=1, keepdims=True)
+        xw = x[idx[~ok]] - x[idx[~ok]].mean(axis=1, keepdims=True)
+        out[~ok] = np.einsum("nw,nwd->nd", tw, xw) / np.sum(tw * tw, axis=1)[:, None] / span[~ok]
+    return out
 
 
-def derive_motion(t_s: np.ndarray, pos_w_m: np.ndarray, q_wb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def derive_motion(t_s: np.ndarray, pos_w_m: np.ndarray,
+                  q_wb: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
     """World velocity and body rates from a pose series (both noncausal, see :func:`local_derivative`).
 
-    rate_b = 2 vec(q_wb^* ⊗ dq_wb/dt), with the quaternion sign made continuous first.
+    rate_b = 2 vec(q_wb^* ⊗ dq_wb/dt), with the quaternion sign made continuous first. Without
+    ``q_wb`` (orientation unavailable) the rates are None. Rows NaN where the derivative is undefined.
     """
     vel = local_derivative(t_s, pos_w_m)
+    if q_wb is None:
+        return vel, None
     q = rot.normalize(q_wb)
     flips = np.concatenate([[1.0], np.sign(np.sum(q[1:] * q[:-1], axis=1))])
     q = q * np.cumprod(np.where(flips == 0, 1.0, flips))[:, None]

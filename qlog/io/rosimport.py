@@ -188,7 +188,7 @@ class TopicLog:
                 series[stream] = got[:2] + (t,)
                 handling[stream] = got[2]
         streams = {}
-        t0 = min((int(s[0][0]) for s in series.values() if s[0].size), default=0)
+        t0 = min((int(s[0].min()) for s in series.values() if s[0].size), default=0)
         for stream, (stamps, ext, t) in series.items():
             idx, dup, ooo = sanitize_time(stamps)
             if dup or ooo:
@@ -197,15 +197,21 @@ class TopicLog:
             else:
                 fields = dict(ext.fields)
             t_s = (stamps - t0).astype(np.float64) * 1e-9
+            if t_s.size > 1 and not np.all(np.diff(t_s) > 0):
+                # distinct ns stamps closer than float64 resolves this far from t0 (a wild stamp moved t0)
+                same = np.concatenate([[True], np.diff(t_s) > 0])
+                dup += int(np.count_nonzero(~same))
+                t_s = t_s[same]
+                fields = {k: v[same] for k, v in fields.items()}
             ext.fields = {}
             if ext.derive and t_s.size:
-                vel, rate = derive_motion(t_s, fields["pos_w_m"], fields["q_wb"])
-                fields["vel_w_m_s"], fields["rate_b_rad_s"] = vel, rate
+                t_s, fields = self._derive(stream, t, t_s, fields, ext, issues)
+            issues.extend(Issue(kind, msg, stream) for kind, msg in ext.issues)
             attrs = dict(ext.attrs, topic=t.name, msgtype=t.msgtype)
             streams[stream] = STREAM_TYPES[kind_of(stream)](t_s, attrs=attrs, **fields)
             rep.streams[stream] = StreamReport(0, 0.0, 0.0, duplicates=dup, out_of_order=ooo,
                                                time_handling=handling[stream])
-            rep.records_kept += int(idx.size)
+            rep.records_kept += int(t_s.size)
             rep.conversions.extend(f"{stream}: {c}" for c in dict.fromkeys(ext.conversions))
             if t.fast < t.count:
                 rep.notes.append(f"{t.name}: {t.count - t.fast} of {t.count} messages decoded one by one "
@@ -214,6 +220,8 @@ class TopicLog:
         for kind in STREAMS:
             if kind not in streams and not any(kind_of(s) == kind for s in streams):
                 rep.unavailable.setdefault(kind, _why_missing(kind, self.topics))
+        if not streams:
+            raise MissingDataError(self._nothing_text())
         unused = [f"{n} ({m})" for n, m in self.topics.items()
                   if n not in {t.name for t in chosen.values()}]
         if unused:
@@ -225,6 +233,54 @@ class TopicLog:
             vehicle=None, issues=tuple(issues),
             params={"topics": dict(self.topics), **(params or {})})
         return finish_report(Flight(meta, streams), rep)
+
+    def _nothing_text(self) -> str:
+        """Why a log gave no stream at all, with its topics (the one line a user gets)."""
+        mappable = [t for t in self._data.values() if converter_for(t.msgtype, t.stream is not None)]
+        if not mappable:
+            why = "no topic has a message type qlog imports (imu, odometry, motors)"
+        else:
+            why = "; ".join(f"{k}: {v}" for k, v in self.report.unavailable.items()
+                            if not v.startswith("no topic of type"))
+            why = why or "no topic had a usable message"
+            lost = self.report.records_skipped
+            if lost:
+                why += f" ({lost} message(s) skipped: {', '.join(self.report.skipped_reasons)})"
+        return (f"{self.path}: nothing to import: {why}; {topics_text(self.topics)}; map a topic with "
+                f"--map STREAM=TOPIC (types qlog reads: {', '.join(_known_short())})")
+
+    def _derive(self, stream: str, t: _Topic, t_s: np.ndarray, fields: dict[str, np.ndarray], ext: Extracted,
+                issues: list[Issue]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Velocity (and body rates, with an orientation) differentiated from the poses.
+
+        A pose with no neighbour near enough to differentiate (alone between two gaps, such as a
+        wild stamp) has no velocity: it is dropped and counted; a stream of such poses keeps its
+        poses and goes without velocity.
+        """
+        vel, rate = derive_motion(t_s, fields["pos_w_m"], fields.get("q_wb"))
+        derived = {"vel_w_m_s": vel}
+        if rate is not None and "rate_b_rad_s" not in fields:
+            derived["rate_b_rad_s"] = rate
+        ok = np.ones(t_s.size, bool)
+        for a in derived.values():
+            ok &= np.isfinite(a).all(axis=1)
+        if not ok.any():
+            self.report.notes.append(f"{stream}: {', '.join(derived)} from {t.name} unavailable: no two poses "
+                                     f"close enough in time to differentiate")
+            ext.attrs.pop("vel_derived", None)
+            if "rate_b_rad_s" in derived:
+                ext.attrs.pop("rate_derived", None)
+            return t_s, fields
+        fields.update(derived)
+        if not ok.all():
+            n = int(np.count_nonzero(~ok))
+            self.report.skip(f"{stream}: isolated pose, velocity undefined", n)
+            issues.append(Issue("isolated_samples", f"{n} pose(s) from {t.name} have no neighbour within the "
+                                                    f"differentiation window (wild stamps or gaps); dropped",
+                                stream))
+            t_s = t_s[ok]
+            fields = {k: v[ok] for k, v in fields.items()}
+        return t_s, fields
 
     def _extract(self, stream: str, t: _Topic,
                  issues: list[Issue]) -> tuple[np.ndarray, Extracted, str] | None:
@@ -422,16 +478,29 @@ def _known_types() -> list[str]:
     return list(CONVERTERS) + list(ARRAY_TYPES)
 
 
+def _known_short() -> list[str]:
+    from .ros import CONVERTERS
+
+    return sorted(CONVERTERS) + ["std_msgs/msg/*MultiArray (motors, mapped only)"]
+
+
 def one_line(e: object) -> str:
     """An exception's text on one line (library messages such as YAML errors span several)."""
     return " ".join(str(e).split())
 
 
+TOPICS_LISTED = 30
+"""Topics named in one error message; a bag with hundreds of topics gets a count for the rest."""
+
+
 def topics_text(topics: dict[str, str]) -> str:
-    """``topics present: /a (type), /b (type)`` for error messages."""
+    """``topics present: /a (type), /b (type)`` for error messages (the first :data:`TOPICS_LISTED`)."""
     if not topics:
         return "the log holds no topics"
-    return "topics present: " + ", ".join(f"{n} ({m})" for n, m in sorted(topics.items()))
+    items = sorted(topics.items())
+    more = f", ... and {len(items) - TOPICS_LISTED} more" if len(items) > TOPICS_LISTED else ""
+    return (f"{len(items)} topic(s) present: " + ", ".join(f"{n} ({m})" for n, m in items[:TOPICS_LISTED])
+            + more)
 
 
 def _why_missing(kind: str, topics: dict[str, str]) -> str:
