@@ -220,6 +220,10 @@ def _pose(prefix: str, child: str | None) -> Callable[[Columns, str, str], Extra
     return extract
 
 
+def _tf_columns(c: Columns, topic: str, mode: str) -> Extracted:
+    raise TypeError("tf messages are gathered by qlog.io.ros_tf.TfTree, not extracted column by column")
+
+
 def _rpm_source(topic: str) -> str:
     return "commanded" if "command" in topic.lower() else "measured"
 
@@ -363,6 +367,8 @@ CONVERTERS: dict[str, Converter] = {
     "geometry_msgs/msg/PoseStamped": Converter("odometry", _POSE, _pose("pose", None)),
     "geometry_msgs/msg/PoseWithCovarianceStamped": Converter("odometry", _POSE_COV, _pose("pose.pose", None)),
     "geometry_msgs/msg/TransformStamped": Converter("odometry", _TF, _pose("transform", "child_frame_id")),
+    "tf2_msgs/msg/TFMessage": Converter("odometry", _needs("transforms"), _tf_columns),
+    "tf/msg/tfMessage": Converter("odometry", _needs("transforms"), _tf_columns),
     "mav_msgs/msg/Actuators": Converter("motors", _needs(*HEADER[:2], "angular_velocities", "normalized"),
                                         _actuators),
     "mavros_msgs/msg/ESCTelemetry": Converter("motors", _needs(*HEADER[:2], "esc_telemetry.rpm"),
@@ -418,8 +424,10 @@ def field_paths(typestore: Any, msgtype: str) -> frozenset[str]:
 # ----------------------------------------------------------------------------------------------
 # derived motion (motion capture poses)
 
-DERIVATIVE_GAP_FACTOR = 5.0
-"""A stamp step longer than this many median periods (and than the whole window) ends a fit run."""
+DERIVATIVE_GAP_FACTOR = 20.0
+DERIVATIVE_MAX_STEP_S = 1.0
+"""A stamp step longer than both DERIVATIVE_GAP_FACTOR median periods and DERIVATIVE_MAX_STEP_S ends a
+fit run: a motion-capture dropout is bridged, a wild stamp or a pause of the recording is not."""
 
 
 def local_derivative(t_s: np.ndarray, x: np.ndarray,
@@ -435,9 +443,9 @@ def local_derivative(t_s: np.ndarray, x: np.ndarray,
     Returns
     -------
     (N, d) derivative; windows are shifted inwards at the ends, never padded. A fit never spans a
-    step longer than ``DERIVATIVE_GAP_FACTOR`` median periods and ``2 * half_window_s`` (a gap, or a
-    wild stamp sorted to an end): the runs between such steps are fitted separately, a run of two
-    samples gets their difference quotient and a sample alone in its run gets NaN (undefined).
+    step longer than ``DERIVATIVE_GAP_FACTOR`` median periods and ``DERIVATIVE_MAX_STEP_S`` (a wild
+    stamp sorted to an end, a recording pause): the runs between such steps are fitted separately, a
+    run of two samples gets their difference quotient and a sample alone in its run gets NaN.
     """
     t = np.asarray(t_s, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -450,7 +458,7 @@ def local_derivative(t_s: np.ndarray, x: np.ndarray,
         raise ValueError("t_s must be strictly increasing")
     dt = float(np.median(steps))
     k = max(1, round(half_window_s / dt))
-    cuts = np.flatnonzero(steps > max(DERIVATIVE_GAP_FACTOR * dt, 2.0 * half_window_s)) + 1
+    cuts = np.flatnonzero(steps > max(DERIVATIVE_GAP_FACTOR * dt, DERIVATIVE_MAX_STEP_S)) + 1
     for lo, hi in zip([0, *cuts.tolist()], [*cuts.tolist(), n]):
         if hi - lo > 1:
             out[lo:hi] = _quadratic_slope(t[lo:hi], x[lo:hi], k)

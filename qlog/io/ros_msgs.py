@@ -2,7 +2,8 @@
 
 Files normally embed their definitions (MCAP schemas, ROS 1 connection headers,
 rosbag2 metadata v4+); the texts below are the fallback for bags without them
-and what qlog's fixture writers embed. px4_msgs follow PX4 v1.14+ (uXRCE-DDS).
+and what qlog's fixture writers embed. px4_msgs follow PX4 v1.14+ (uXRCE-DDS); tf2_msgs/TFMessage is
+absent from the ROS 1 store, tf/tfMessage (ROS 1 tf) from every store.
 """
 
 from __future__ import annotations
@@ -98,6 +99,12 @@ uint64 timestamp
 uint64 timestamp_sample
 uint16 reversible_flags
 float32[12] control
+""",
+    "tf2_msgs/msg/TFMessage": """\
+geometry_msgs/TransformStamped[] transforms
+""",
+    "tf/msg/tfMessage": """\
+geometry_msgs/TransformStamped[] transforms
 """,
 }
 """Message type -> ``.msg`` text (dependencies listed before their users)."""

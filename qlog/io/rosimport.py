@@ -22,6 +22,7 @@ from ..report import ImportReport, StreamReport, finish_report, sanitize_time
 from . import ImportOptions, sha256_of
 from .cdr_fast import RawBatch, Strings, decode
 from .ros import Converter, Extracted, converter_for, derive_motion, field_paths, is_reference_topic
+from .ros_tf import TF_TYPES, TfTree, is_static_topic
 
 CLOCK_JUMP_S = 1.0
 """A message-clock step this large that log time does not share is a clock jump."""
@@ -74,6 +75,8 @@ class TopicLog:
         self._mapped_kinds = {kind_of(s) for s in self.mapping}
         self._sha = _Background(sha256_of, self.path)
         self._size: int | None = None
+        self._tf = TfTree()
+        self._tf_used: set[str] = set()
 
     def declare(self, topic: str, msgtype: str, count: int | None = None) -> bool:
         """Record a topic; True if its messages are to be decoded.
@@ -94,7 +97,8 @@ class TopicLog:
         if mapped is not None and conv.kind != kind_of(mapped):
             raise QlogError(f"{self.path}: --map {mapped}={topic}: {msgtype} gives a {conv.kind} stream, "
                             f"not {kind_of(mapped)}")
-        if mapped is None and conv is not None and conv.kind in self._mapped_kinds:
+        static_tf = msgtype in TF_TYPES and is_static_topic(topic)    # needed by a tf topic mapped
+        if mapped is None and conv is not None and conv.kind in self._mapped_kinds and not static_tf:
             conv = None
         t = _Topic(topic, msgtype, mapped, self.mapping[mapped][1] if mapped else "", conv,
                    series=_Series(self._hint(count)))
@@ -123,6 +127,13 @@ class TopicLog:
                                          f"qlog reads; topic ignored")
                 t.converter = None
                 return
+        if t.msgtype in TF_TYPES:
+            t.count += len(batch)
+            bad = self._tf.add(topic, batch, typestore, t.msgtype, cdr)
+            if bad:
+                t.bad += bad
+                self.report.skip(f"undecodable {t.msgtype} message", bad)
+            return
         d = decode(batch, typestore, t.msgtype, t.paths, cdr=cdr, fast=self.fast)
         t.count += len(batch)
         t.fast += d.fast
@@ -151,12 +162,24 @@ class TopicLog:
                 raise MissingDataError(f"{self.path}: --map {stream}={topic}: no such topic; "
                                        f"{topics_text(self.topics)}")
             chosen[stream] = self._data[topic]
+            if chosen[stream].msgtype in TF_TYPES:
+                self._tf_pose(stream, chosen[stream], self.mapping[stream][1])
         for kind in STREAMS:
             if kind in self._mapped_kinds:
                 continue
             cands = [t for t in self._data.values() if t.converter is not None and t.converter.kind == kind
                      and t.stream is None and t.series.n]
             if kind == "odometry":
+                tf = [t for t in self._data.values() if t.msgtype in TF_TYPES and t.converter is not None
+                      and t.stream is None and not is_static_topic(t.name)]
+                if tf and not cands:
+                    for t in tf:
+                        self._tf_pose(kind, t, "")
+                    cands = [t for t in tf if t.series.n]
+                elif tf:
+                    self.report.notes.append(f"odometry: tf topic(s) {', '.join(t.name for t in tf)} not used "
+                                             f"(odometry topics present); --map odometry=TOPIC:FRAME imports "
+                                             f"a frame's pose from the transforms")
                 refs = [t for t in cands if is_reference_topic(t.name)]
                 for t in refs:
                     self.report.notes.append(f"{t.name} ({t.msgtype}) not taken as odometry: its name marks "
@@ -172,6 +195,30 @@ class TopicLog:
                                          f"{best.name} (highest rate); override with --map {kind}=TOPIC")
             chosen[kind] = best
         return chosen
+
+    def _tf_pose(self, stream: str, t: _Topic, child: str) -> None:
+        """Fill a tf topic's series with the pose of ``child`` (chosen by rate and motion if empty)."""
+        if t.series.n or not self._tf.has_edges(t.name):
+            return
+        reason = f"chosen with --map {stream}={t.name}:{child}"
+        if not child:
+            choice = self._tf.choose(t.name)
+            if choice is None:
+                return
+            child, reason = choice.child, f"chosen because {choice.reason}"
+        try:
+            log_ns, ext, notes = self._tf.pose(t.name, child)
+        except KeyError:
+            frames = self._tf.frame_list(t.name)
+            listed = ", ".join(frames[:TOPICS_LISTED]) + (" ..." if len(frames) > TOPICS_LISTED else "")
+            raise MissingDataError(f"{self.path}: --map {stream}={t.name}:{child}: no transform to frame "
+                                   f"{child!r} on {t.name}; its child frames: {listed or 'none'}") from None
+        self.report.notes.extend(f"{stream}: {n}" for n in notes)
+        ext.issues.append(("tf_child_frame", f"pose of {ext.attrs['child_frame_id']} from {t.name} along "
+                                             f"{ext.attrs['tf_chain']}: {reason}; another frame: --map "
+                                             f"{stream}={t.name}:FRAME"))
+        t.series.append(log_ns, ext)
+        self._tf_used |= {n for n in self._data if is_static_topic(n) and self._tf.has_edges(n)}
 
     def flight(self, layout: str, clock: str = "", params: dict[str, Any] | None = None) -> Flight:
         """Build the flight from the decoded topics (call once, after the whole container was read)."""
@@ -222,8 +269,10 @@ class TopicLog:
                 rep.unavailable.setdefault(kind, _why_missing(kind, self.topics))
         if not streams:
             raise MissingDataError(self._nothing_text())
-        unused = [f"{n} ({m})" for n, m in self.topics.items()
-                  if n not in {t.name for t in chosen.values()}]
+        used = {t.name for t in chosen.values()}
+        if any(t.msgtype in TF_TYPES for t in chosen.values()):
+            used |= self._tf_used
+        unused = [f"{n} ({m})" for n, m in self.topics.items() if n not in used]
         if unused:
             more = " ..." if len(unused) > 40 else ""
             rep.notes.append("topics not imported: " + ", ".join(unused[:40]) + more)
@@ -457,7 +506,7 @@ class _Series:
         assert e is not None
         out = Extracted(e.kind, {k[2:]: v for k, v in merged.items() if k.startswith("f:")},
                         merged.get("stamp"), e.stamp_source, dict(e.attrs), list(self.conversions), e.derive,
-                        {k[2:]: v for k, v in merged.items() if k.startswith("a:")})
+                        {k[2:]: v for k, v in merged.items() if k.startswith("a:")}, list(e.issues))
         return merged["log"], out, notes
 
 

@@ -194,3 +194,106 @@ def write_mcap(flight: Flight, path: str | Path, topics: Mapping[str, str | None
             w.add_message(channels[topic], log_time=lt, data=data, publish_time=lt)
         w.finish()
     return p
+
+
+# ----------------------------------------------------------------------------------------------
+# arbitrary messages (tf trees, PoseWithCovarianceStamped, hand-made odometry) for importer tests
+
+def write_messages(path: str | Path, container: str, msgs: Iterator[tuple[str, str, int, Any]] | list,
+                   ros1: bool | None = None) -> Path:
+    """Write ``(topic, msgtype, log_time_ns, message)`` tuples in log-time order to one container.
+
+    ``container`` is "rosbag1", "rosbag2" (sqlite3), "rosbag2-mcap" or "mcap"; the messages must be
+    built from :func:`typestore` of the matching ROS version (ROS 1 for "rosbag1").
+    """
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
+
+    p = Path(path)
+    is_ros1 = container == "rosbag1" if ros1 is None else ros1
+    ts = _typestore(is_ros1)
+    if container == "mcap":
+        from mcap.writer import Writer
+
+        channels: dict[str, int] = {}
+        with open(p, "wb") as f:
+            w = Writer(f)
+            w.start(profile="ros2", library="qlog.sim.ros_writers")
+            for topic, msgtype, lt, msg in msgs:
+                if topic not in channels:
+                    text = ts.generate_msgdef(msgtype, ros_version=2)[0]
+                    sid = w.register_schema(name=msgtype, encoding="ros2msg", data=text.encode())
+                    channels[topic] = w.register_channel(topic=topic, message_encoding="cdr", schema_id=sid)
+                w.add_message(channels[topic], log_time=lt, data=bytes(ts.serialize_cdr(msg, msgtype)),
+                              publish_time=lt)
+            w.finish()
+        return p
+    conns: dict[str, Any] = {}
+    if container == "rosbag1":
+        with Writer1(p) as w:
+            for topic, msgtype, lt, msg in msgs:
+                if topic not in conns:
+                    conns[topic] = w.add_connection(topic, msgtype, typestore=ts)
+                w.write(conns[topic], lt, ts.serialize_ros1(msg, msgtype))
+        return p
+    plugin = {"rosbag2": StoragePlugin.SQLITE3, "rosbag2-mcap": StoragePlugin.MCAP}[container]
+    with Writer2(p, version=9, storage_plugin=plugin) as w:
+        for topic, msgtype, lt, msg in msgs:
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, msgtype, typestore=ts)
+            w.write(conns[topic], lt, ts.serialize_cdr(msg, msgtype))
+    return p
+
+
+def typestore(ros1: bool) -> Any:
+    """The typestore the fixture writers serialize with (ROS 1 noetic or ROS 2 humble, plus qlog's types)."""
+    return _typestore(ros1)
+
+
+def transform_stamped(ros1: bool, stamp_ns: int, parent: str, child: str, xyz: Any, q_wxyz: Any) -> Any:
+    """A geometry_msgs/TransformStamped (``q_wxyz`` = rotation of child in parent, scalar first)."""
+    T = _typestore(ros1).types
+    hdr_kw = {"seq": 0} if ros1 else {}
+    qx = rot.to_xyzw(np.asarray(q_wxyz, float))
+    return T["geometry_msgs/msg/TransformStamped"](
+        T["std_msgs/msg/Header"](**hdr_kw, stamp=T["builtin_interfaces/msg/Time"](
+            sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000)), frame_id=parent),
+        child, T["geometry_msgs/msg/Transform"](T["geometry_msgs/msg/Vector3"](*map(float, xyz)),
+                                                T["geometry_msgs/msg/Quaternion"](*map(float, qx))))
+
+
+def tf_message(ros1: bool, transforms: list[Any], legacy: bool = False) -> tuple[str, Any]:
+    """(msgtype, message) of a tf2_msgs/TFMessage, or ROS 1 tf/tfMessage when ``legacy``."""
+    name = "tf/msg/tfMessage" if legacy else "tf2_msgs/msg/TFMessage"
+    return name, _typestore(ros1).types[name](transforms)
+
+
+def pose_with_covariance_stamped(ros1: bool, stamp_ns: int, frame: str, xyz: Any, q_wxyz: Any) -> Any:
+    """A geometry_msgs/PoseWithCovarianceStamped with a zero covariance."""
+    T = _typestore(ros1).types
+    hdr_kw = {"seq": 0} if ros1 else {}
+    qx = rot.to_xyzw(np.asarray(q_wxyz, float))
+    return T["geometry_msgs/msg/PoseWithCovarianceStamped"](
+        T["std_msgs/msg/Header"](**hdr_kw, stamp=T["builtin_interfaces/msg/Time"](
+            sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000)), frame_id=frame),
+        T["geometry_msgs/msg/PoseWithCovariance"](
+            T["geometry_msgs/msg/Pose"](T["geometry_msgs/msg/Point"](*map(float, xyz)),
+                                        T["geometry_msgs/msg/Quaternion"](*map(float, qx))), np.zeros(36)))
+
+
+def odometry_message(ros1: bool, stamp_ns: int, frame: str, child: str, xyz: Any, q_xyzw: Any,
+                     twist_linear: Any, twist_angular: Any) -> Any:
+    """A nav_msgs/Odometry with the orientation given raw (x, y, z, w), so it may be left unset (zero)."""
+    T = _typestore(ros1).types
+    hdr_kw = {"seq": 0} if ros1 else {}
+    vec = T["geometry_msgs/msg/Vector3"]
+    return T["nav_msgs/msg/Odometry"](
+        T["std_msgs/msg/Header"](**hdr_kw, stamp=T["builtin_interfaces/msg/Time"](
+            sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000)), frame_id=frame),
+        child,
+        T["geometry_msgs/msg/PoseWithCovariance"](
+            T["geometry_msgs/msg/Pose"](T["geometry_msgs/msg/Point"](*map(float, xyz)),
+                                        T["geometry_msgs/msg/Quaternion"](*map(float, q_xyzw))), np.zeros(36)),
+        T["geometry_msgs/msg/TwistWithCovariance"](
+            T["geometry_msgs/msg/Twist"](vec(*map(float, twist_linear)), vec(*map(float, twist_angular))),
+            np.zeros(36)))

@@ -224,6 +224,8 @@ def test_real_cubs2_mocap_mcap(real) -> None:
 def test_real_rosbag2_mcap_storage_file_reads_as_plain_mcap(real) -> None:
     p = real("mcap/rosbag2_cdr_test_mcap/cdr_test_0.mcap")
     assert detect(p) == "mcap"
-    f = load(p)
-    assert f.streams == {} and f.meta.report["records_read"] == 7
-    assert set(f.meta.params["topics"]) == {"/test_topic", "/array_topic"}
+    from qlog.errors import MissingDataError
+
+    with pytest.raises(MissingDataError, match="nothing to import") as e:
+        load(p)
+    assert "/test_topic (test_msgs/msg/BasicTypes)" in str(e.value) and "/array_topic" in str(e.value)

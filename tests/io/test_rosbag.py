@@ -241,22 +241,16 @@ def test_real_rosbag2_sqlite_without_definitions(real) -> None:
 
 
 def test_real_rosbag2_cdr_test_has_no_mappable_topic(real) -> None:
+    from qlog.errors import MissingDataError
+
     for rel in ("rosbag2/rosbag2_cdr_test_sqlite3", "mcap/rosbag2_cdr_test_mcap"):
         p = real(rel)
         assert detect(p) == "rosbag2"
-        f = load(p)
-        assert f.streams == {}
-        assert f.meta.params["topics"] == {
-            "/test_topic": "test_msgs/msg/BasicTypes",
-            "/array_topic": "test_msgs/msg/Arrays",
-        }
-        rep = f.meta.report
-        assert rep["records_read"] == 7 and set(rep["unavailable"]) == {"imu", "odometry", "motors"}
-        from qlog.errors import MissingDataError
-        from qlog.require import require_stream
-
-        with pytest.raises(MissingDataError, match="test_msgs/msg/BasicTypes"):
-            require_stream(f, "imu")
+        with pytest.raises(MissingDataError) as e:
+            load(p)
+        msg = str(e.value)
+        assert "nothing to import" in msg and "\n" not in msg
+        assert "/test_topic (test_msgs/msg/BasicTypes)" in msg and "/array_topic (test_msgs/msg/Arrays)" in msg
 
 
 def test_real_rosbag2_copy_is_detected_by_content(real, tmp_path: Path) -> None:
@@ -268,4 +262,7 @@ def test_real_rosbag2_copy_is_detected_by_content(real, tmp_path: Path) -> None:
     (dst / "metadata.yaml").write_text(meta)
     assert detect(dst) == "rosbag2"
     assert detect(dst / "storage") == "rosbag2"
-    assert load(dst).meta.report["records_read"] == 7
+    from qlog.errors import MissingDataError
+
+    with pytest.raises(MissingDataError, match="/test_topic"):  # read as a bag: its topics are listed
+        load(dst)

@@ -126,7 +126,7 @@ def test_missing_stream_error_lists_topics(tmp_path: Path, fmt: str) -> None:
     assert "/imu (sensor_msgs/msg/Imu)" in str(e.value) and "--map motors=TOPIC" in str(e.value)
 
 
-def test_file_without_mappable_topics_imports_empty(tmp_path: Path) -> None:
+def test_file_without_mappable_topics_is_an_error_listing_them(tmp_path: Path) -> None:
     from rosbags.rosbag2 import Writer
 
     from qlog.io.ros_msgs import base_typestore
@@ -138,10 +138,11 @@ def test_file_without_mappable_topics_imports_empty(tmp_path: Path) -> None:
         c = w.add_connection("/throttle", "std_msgs/msg/Float64", typestore=ts)
         for i in range(10):
             w.write(c, 1_000_000 * (i + 1), ts.serialize_cdr(F(0.1 * i), "std_msgs/msg/Float64"))
-    f = load(p, format="rosbag2")
-    assert f.streams == {} and f.meta.params["topics"] == {"/throttle": "std_msgs/msg/Float64"}
-    assert set(f.meta.report["unavailable"]) == {"imu", "odometry", "motors"}
-    assert any("topics not imported: /throttle (std_msgs/msg/Float64)" in n for n in f.meta.report["notes"])
+    with pytest.raises(MissingDataError) as e:
+        load(p, format="rosbag2")
+    msg = str(e.value)
+    assert msg.startswith(f"{p}: nothing to import: no topic has a message type qlog imports") and "\n" not in msg
+    assert "1 topic(s) present: /throttle (std_msgs/msg/Float64)" in msg and "--map STREAM=TOPIC" in msg
 
 
 def test_std_array_only_through_an_explicit_mapping(tmp_path: Path) -> None:
@@ -162,7 +163,8 @@ def test_std_array_only_through_an_explicit_mapping(tmp_path: Path) -> None:
                 10_000_000 * (i + 1),
                 ts.serialize_cdr(A(L([], 0), w_rad_s[i]), "std_msgs/msg/Float32MultiArray"),
             )
-    assert "motors" not in load(p, format="rosbag2").streams
+    with pytest.raises(MissingDataError, match="/esc/speed"):  # arrays are never taken unmapped
+        load(p, format="rosbag2")
     f = load(p, format="rosbag2", mapping={"motors": "/esc/speed:rad_s"})
     assert np.allclose(f.motors.rpm, w_rad_s * 60 / (2 * np.pi))
     assert f.meta.report["streams"]["motors"]["time_handling"] == "log time (message has no stamp)"
