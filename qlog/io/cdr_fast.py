@@ -51,12 +51,18 @@ class RawBatch:
 
     @classmethod
     def from_messages(cls, raws: Sequence[bytes], log_time_ns: Iterable[int]) -> RawBatch:
-        """Concatenate separate message buffers (the per-message container paths)."""
+        """Concatenate separate message buffers (the per-message container paths).
+
+        A log time beyond int64 (a damaged uint64 field, after the year 2262) is clipped to the int64
+        maximum: a far-future stamp the time checks then see as a jump.
+        """
         size = np.fromiter(map(len, raws), np.int64, len(raws))
         start = np.zeros(len(raws), np.int64)
         np.cumsum(size[:-1], out=start[1:])
         data = np.frombuffer(b"".join(raws), np.uint8)
-        return cls(data, start, size, np.fromiter(log_time_ns, np.int64, len(raws)))
+        big = np.iinfo(np.int64).max
+        times = np.fromiter((min(int(t), big) for t in log_time_ns), np.int64, len(raws))
+        return cls(data, start, size, times)
 
 
 @dataclass(frozen=True)

@@ -200,11 +200,12 @@ def write_mcap(flight: Flight, path: str | Path, topics: Mapping[str, str | None
 # arbitrary messages (tf trees, PoseWithCovarianceStamped, hand-made odometry) for importer tests
 
 def write_messages(path: str | Path, container: str, msgs: Iterator[tuple[str, str, int, Any]] | list,
-                   ros1: bool | None = None) -> Path:
+                   ros1: bool | None = None, mcap_chunks: bool = True) -> Path:
     """Write ``(topic, msgtype, log_time_ns, message)`` tuples in log-time order to one container.
 
     ``container`` is "rosbag1", "rosbag2" (sqlite3), "rosbag2-mcap" or "mcap"; the messages must be
-    built from :func:`typestore` of the matching ROS version (ROS 1 for "rosbag1").
+    built from :func:`typestore` of the matching ROS version (ROS 1 for "rosbag1"). ``mcap_chunks``
+    False writes a plain MCAP's messages outside chunks (no CRC covers them, as some recorders do).
     """
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
@@ -217,7 +218,7 @@ def write_messages(path: str | Path, container: str, msgs: Iterator[tuple[str, s
 
         channels: dict[str, int] = {}
         with open(p, "wb") as f:
-            w = Writer(f)
+            w = Writer(f, use_chunking=mcap_chunks)
             w.start(profile="ros2", library="qlog.sim.ros_writers")
             for topic, msgtype, lt, msg in msgs:
                 if topic not in channels:
