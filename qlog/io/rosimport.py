@@ -234,8 +234,7 @@ class TopicLog:
             if got is not None:
                 series[stream] = got[:2] + (t,)
                 handling[stream] = got[2]
-        streams = {}
-        t0 = min((int(s[0].min()) for s in series.values() if s[0].size), default=0)
+        prepared: dict[str, tuple[np.ndarray, dict[str, np.ndarray], int, int, Extracted, _Topic]] = {}
         for stream, (stamps, ext, t) in series.items():
             idx, dup, ooo = sanitize_time(stamps)
             if dup or ooo:
@@ -243,6 +242,15 @@ class TopicLog:
                 fields = {k: v[idx] for k, v in ext.fields.items()}
             else:
                 fields = dict(ext.fields)
+            ext.fields = {}
+            if ext.derive and stamps.size:
+                # differentiated on the stream's own clock, before t0, so a dropped wild pose cannot set t0
+                stamps, fields = self._derive(stream, t, stamps, fields, ext, issues)
+            if stamps.size:
+                prepared[stream] = (stamps, fields, dup, ooo, ext, t)
+        streams = {}
+        t0 = min((int(p[0][0]) for p in prepared.values()), default=0)
+        for stream, (stamps, fields, dup, ooo, ext, t) in prepared.items():
             t_s = (stamps - t0).astype(np.float64) * 1e-9
             if t_s.size > 1 and not np.all(np.diff(t_s) > 0):
                 # distinct ns stamps closer than float64 resolves this far from t0 (a wild stamp moved t0)
@@ -250,9 +258,6 @@ class TopicLog:
                 dup += int(np.count_nonzero(~same))
                 t_s = t_s[same]
                 fields = {k: v[same] for k, v in fields.items()}
-            ext.fields = {}
-            if ext.derive and t_s.size:
-                t_s, fields = self._derive(stream, t, t_s, fields, ext, issues)
             issues.extend(Issue(kind, msg, stream) for kind, msg in ext.issues)
             attrs = dict(ext.attrs, topic=t.name, msgtype=t.msgtype)
             streams[stream] = STREAM_TYPES[kind_of(stream)](t_s, attrs=attrs, **fields)
@@ -298,14 +303,15 @@ class TopicLog:
         return (f"{self.path}: nothing to import: {why}; {topics_text(self.topics)}; map a topic with "
                 f"--map STREAM=TOPIC (types qlog reads: {', '.join(_known_short())})")
 
-    def _derive(self, stream: str, t: _Topic, t_s: np.ndarray, fields: dict[str, np.ndarray], ext: Extracted,
+    def _derive(self, stream: str, t: _Topic, stamps: np.ndarray, fields: dict[str, np.ndarray], ext: Extracted,
                 issues: list[Issue]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """Velocity (and body rates, with an orientation) differentiated from the poses.
+        """Velocity (and body rates, with an orientation) differentiated from the poses at ``stamps`` (ns).
 
         A pose with no neighbour near enough to differentiate (alone between two gaps, such as a
         wild stamp) has no velocity: it is dropped and counted; a stream of such poses keeps its
         poses and goes without velocity.
         """
+        t_s = (stamps - stamps[0]).astype(np.float64) * 1e-9
         vel, rate = derive_motion(t_s, fields["pos_w_m"], fields.get("q_wb"))
         derived = {"vel_w_m_s": vel}
         if rate is not None and "rate_b_rad_s" not in fields:
@@ -319,7 +325,7 @@ class TopicLog:
             ext.attrs.pop("vel_derived", None)
             if "rate_b_rad_s" in derived:
                 ext.attrs.pop("rate_derived", None)
-            return t_s, fields
+            return stamps, fields
         fields.update(derived)
         if not ok.all():
             n = int(np.count_nonzero(~ok))
@@ -327,9 +333,9 @@ class TopicLog:
             issues.append(Issue("isolated_samples", f"{n} pose(s) from {t.name} have no neighbour within the "
                                                     f"differentiation window (wild stamps or gaps); dropped",
                                 stream))
-            t_s = t_s[ok]
+            stamps = stamps[ok]
             fields = {k: v[ok] for k, v in fields.items()}
-        return t_s, fields
+        return stamps, fields
 
     def _extract(self, stream: str, t: _Topic,
                  issues: list[Issue]) -> tuple[np.ndarray, Extracted, str] | None:
