@@ -199,9 +199,9 @@ def _odometry_finish(e: Extracted) -> Extracted:
         vel = "velocity differentiated from the positions"
     else:
         vel = "velocity unavailable (the twist is in the child frame and the position never changes)"
-    e.issues.append(("orientation_unavailable",
-                     f"pose.pose.orientation is zero in all {q.shape[0]} messages (never set): orientation "
-                     f"left out, position and body rates kept, {vel}"))
+    why = (f"pose.pose.orientation is zero in all {q.shape[0]} messages (never set): orientation left out, "
+           f"position and body rates kept, {vel}")
+    e.issues.append(("orientation_unavailable", why))
     return e
 
 

@@ -12,6 +12,7 @@ own edge translates and is published most often (:meth:`TfTree.choose`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -217,7 +218,7 @@ class TfTree:
         fast = [e for e in pool if e.rate_hz >= SAME_RATE * fastest]
         best = max(fast, key=lambda e: (len(paths[e.child]), e.t_ns.size))
         name = self.frames
-        listed = ", ".join(f"{name[e.child]} {e.rate_hz:.1f} Hz{'' if e.travel_m >= MOVE_M else ' (fixed offset)'}"
+        listed = ", ".join(f"{name[e.child]} {e.rate_hz:.1f} Hz" + (" (fixed offset)" * (e.travel_m < MOVE_M))
                            for e in sorted(cands, key=lambda e: -e.rate_hz)[:8])
         if moving:
             why = (f"its transform from {name[best.parent]} moves ({best.travel_m:.2f} m) and is published "
@@ -225,7 +226,8 @@ class TfTree:
             if len(fast) > 1:
                 why += " and it is the deepest of the equally fast moving frames"
         else:
-            why = f"no frame's transform moves by {MOVE_M} m; the most often published one ({best.rate_hz:.1f} Hz)"
+            why = (f"no frame's transform moves by {MOVE_M} m; the most often published one "
+                   f"({best.rate_hz:.1f} Hz)")
         path = [name[i] for i in paths[best.child]]
         return Choice(name[best.child], path[0], path, f"{why}; candidates: {listed}")
 
@@ -252,7 +254,7 @@ class TfTree:
         p = np.zeros((t.size, 3))
         q = np.tile([1.0, 0.0, 0.0, 0.0], (t.size, 1))
         kinds = []
-        for parent, kid in zip(path[:-1], path[1:]):
+        for parent, kid in pairwise(path):
             e = own if kid == c else (dynamic.get(kid) or static[kid])
             if kid == c:
                 xyz, qe = e.xyz, e.q_wxyz
@@ -264,7 +266,8 @@ class TfTree:
                     notes.append(f"tf: {self.frames[parent]} -> {self.frames[kid]} held at its first/last "
                                  f"value for {held} of {t.size} poses outside its published span")
             else:
-                xyz, qe = np.broadcast_to(e.xyz[-1], (t.size, 3)), np.broadcast_to(_unit(e.q_wxyz[-1:]), (t.size, 4))
+                xyz = np.broadcast_to(e.xyz[-1], (t.size, 3))
+                qe = np.broadcast_to(_unit(e.q_wxyz[-1:]), (t.size, 4))
                 kinds.append("static" if kid in static and kid not in dynamic else "constant")
             with np.errstate(all="ignore"):
                 p = p + rot.rotate(q, xyz)

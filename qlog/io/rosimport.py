@@ -177,7 +177,8 @@ class TopicLog:
                         self._tf_pose(kind, t, "")
                     cands = [t for t in tf if t.series.n]
                 elif tf:
-                    self.report.notes.append(f"odometry: tf topic(s) {', '.join(t.name for t in tf)} not used "
+                    names = ", ".join(t.name for t in tf)
+                    self.report.notes.append(f"odometry: tf topic(s) {names} not used "
                                              f"(odometry topics present); --map odometry=TOPIC:FRAME imports "
                                              f"a frame's pose from the transforms")
                 refs = [t for t in cands if is_reference_topic(t.name)]
@@ -214,9 +215,9 @@ class TopicLog:
             raise MissingDataError(f"{self.path}: --map {stream}={t.name}:{child}: no transform to frame "
                                    f"{child!r} on {t.name}; its child frames: {listed or 'none'}") from None
         self.report.notes.extend(f"{stream}: {n}" for n in notes)
-        ext.issues.append(("tf_child_frame", f"pose of {ext.attrs['child_frame_id']} from {t.name} along "
-                                             f"{ext.attrs['tf_chain']}: {reason}; another frame: --map "
-                                             f"{stream}={t.name}:FRAME"))
+        why = (f"pose of {ext.attrs['child_frame_id']} from {t.name} along {ext.attrs['tf_chain']}: "
+               f"{reason}; another frame: --map {stream}={t.name}:FRAME")
+        ext.issues.append(("tf_child_frame", why))
         t.series.append(log_ns, ext)
         self._tf_used |= {n for n in self._data if is_static_topic(n) and self._tf.has_edges(n)}
 
@@ -303,8 +304,8 @@ class TopicLog:
         return (f"{self.path}: nothing to import: {why}; {topics_text(self.topics)}; map a topic with "
                 f"--map STREAM=TOPIC (types qlog reads: {', '.join(_known_short())})")
 
-    def _derive(self, stream: str, t: _Topic, stamps: np.ndarray, fields: dict[str, np.ndarray], ext: Extracted,
-                issues: list[Issue]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def _derive(self, stream: str, t: _Topic, stamps: np.ndarray, fields: dict[str, np.ndarray],
+                ext: Extracted, issues: list[Issue]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Velocity (and body rates, with an orientation) differentiated from the poses at ``stamps`` (ns).
 
         A pose with no neighbour near enough to differentiate (alone between two gaps, such as a
@@ -320,8 +321,8 @@ class TopicLog:
         for a in derived.values():
             ok &= np.isfinite(a).all(axis=1)
         if not ok.any():
-            self.report.notes.append(f"{stream}: {', '.join(derived)} from {t.name} unavailable: no two poses "
-                                     f"close enough in time to differentiate")
+            self.report.notes.append(f"{stream}: {', '.join(derived)} from {t.name} unavailable: no two "
+                                     f"poses close enough in time to differentiate")
             ext.attrs.pop("vel_derived", None)
             if "rate_b_rad_s" in derived:
                 ext.attrs.pop("rate_derived", None)

@@ -208,7 +208,8 @@ def write_messages(path: str | Path, container: str, msgs: Iterator[tuple[str, s
     False writes a plain MCAP's messages outside chunks (no CRC covers them, as some recorders do).
     """
     from rosbags.rosbag1 import Writer as Writer1
-    from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
 
     p = Path(path)
     is_ros1 = container == "rosbag1" if ros1 is None else ros1
@@ -294,7 +295,8 @@ def odometry_message(ros1: bool, stamp_ns: int, frame: str, child: str, xyz: Any
         child,
         T["geometry_msgs/msg/PoseWithCovariance"](
             T["geometry_msgs/msg/Pose"](T["geometry_msgs/msg/Point"](*map(float, xyz)),
-                                        T["geometry_msgs/msg/Quaternion"](*map(float, q_xyzw))), np.zeros(36)),
+                                        T["geometry_msgs/msg/Quaternion"](*map(float, q_xyzw))),
+            np.zeros(36)),
         T["geometry_msgs/msg/TwistWithCovariance"](
             T["geometry_msgs/msg/Twist"](vec(*map(float, twist_linear)), vec(*map(float, twist_angular))),
             np.zeros(36)))

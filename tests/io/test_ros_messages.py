@@ -41,7 +41,7 @@ def test_pose_with_covariance_stamped_is_a_pose(tmp_path: Path, container: str) 
     pos, q = _circle(t)
     msgs = []
     for i, ti in enumerate(t):
-        ns = T0 + int(round(ti * 1e9))
+        ns = T0 + round(ti * 1e9)
         msgs.append(("/amcl_pose", "geometry_msgs/msg/PoseWithCovarianceStamped", ns,
                      pose_with_covariance_stamped(ros1, ns, "map", pos[i], q[i])))
         # rviz's "2D Pose Estimate" is a command even when published faster: never odometry
@@ -63,9 +63,10 @@ def _odometry_bag(tmp_path: Path, moving: bool) -> tuple[Path, np.ndarray]:
     pos = _circle(t)[0] if moving else np.zeros((t.size, 3))
     msgs = []
     for i, ti in enumerate(t):
-        ns = T0 + int(round(ti * 1e9))
+        ns = T0 + round(ti * 1e9)
         msgs.append(("/odometry/filtered", "nav_msgs/msg/Odometry", ns,
-                     odometry_message(True, ns, "odom", "base_link", pos[i], [0, 0, 0, 0], [1.0, 0, 0], [0, 0, 0.5])))
+                     odometry_message(True, ns, "odom", "base_link", pos[i], [0, 0, 0, 0], [1.0, 0, 0],
+                                      [0, 0, 0.5])))
     return write_messages(tmp_path / f"rl_{moving}.bag", "rosbag1", msgs), t
 
 
@@ -135,9 +136,10 @@ def _unchunked_pose_mcap(tmp_path: Path, n: int = 200) -> tuple[Path, bytes, lis
     pos, q = _circle(t)
     msgs = []
     for i in range(n):
-        ns = T0 + int(round(t[i] * 1e9))
+        ns = T0 + round(t[i] * 1e9)
         m = T["geometry_msgs/msg/PoseStamped"](
-            T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+            T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9,
+                                                                            nanosec=ns % 10**9),
                                      frame_id="world"),
             T["geometry_msgs/msg/Pose"](T["geometry_msgs/msg/Point"](*pos[i]),
                                         T["geometry_msgs/msg/Quaternion"](*rot.to_xyzw(q[i]))))

@@ -46,17 +46,17 @@ def robot_tf(ros1: bool, legacy: bool = False, duration_s: float = 4.0, base_hz:
     100 Hz, so the fastest), /tf_static base_link -> imu_link, log time 1-2 ms after the stamps."""
     out = []
     for t in np.arange(0.0, duration_s, 1.0 / base_hz):
-        ns = T0 + int(round(t * 1e9))
+        ns = T0 + round(t * 1e9)
         p, q = base_in_odom(t)
         mt, m = tf_message(ros1, [transform_stamped(ros1, ns, "odom", "base_link", p, q[0])], legacy)
         out.append(("/tf", mt, ns + 1_000_000, m))
     for t in np.arange(0.0, duration_s, 1.0 / wheel_hz):
-        ns = T0 + int(round(t * 1e9))
-        mt, m = tf_message(ros1, [transform_stamped(ros1, ns, "base_link", "wheel_left", [0, 0.2, 0], _pitch(3 * t)[0])],
-                           legacy)
+        ns = T0 + round(t * 1e9)
+        wheel = transform_stamped(ros1, ns, "base_link", "wheel_left", [0, 0.2, 0], _pitch(3 * t)[0])
+        mt, m = tf_message(ros1, [wheel], legacy)
         out.append(("/tf", mt, ns + 1_500_000, m))
     for t in np.arange(0.0, duration_s, 0.1):
-        ns = T0 + int(round(t * 1e9))
+        ns = T0 + round(t * 1e9)
         p, q = odom_in_map(t)
         mt, m = tf_message(ros1, [transform_stamped(ros1, ns, "map", "odom", p, q[0])], legacy)
         out.append(("/tf", mt, ns + 2_000_000, m))
@@ -98,7 +98,8 @@ def test_tf_chain_is_composed_to_the_moving_most_published_frame(tmp_path: Path,
     assert np.allclose(o.vel_w_m_s[5:-5], v[5:-5], atol=2e-3)
     assert np.allclose(o.rate_b_rad_s[5:-5], [0.0, 0.0, 0.51], atol=1e-3)  # yaw rates 0.5 + 0.01
     why = next(i.message for i in f.meta.issues if i.kind == "tf_child_frame")
-    assert "base_link" in why and "moves" in why and "50.0 Hz" in why and "wheel_left 100.0 Hz (fixed offset)" in why
+    assert "base_link" in why and "moves" in why and "50.0 Hz" in why
+    assert "wheel_left 100.0 Hz (fixed offset)" in why
     rep = f.meta.report
     assert any("map -> odom held at its first/last value for 4 of 200 poses" in n for n in rep["notes"])
     assert not any("/tf_static" in n for n in rep["notes"] if n.startswith("topics not imported"))
@@ -135,9 +136,9 @@ def test_cli_map_chooses_the_tf_child_frame(tmp_path: Path) -> None:
 def test_ned_root_and_frd_child_are_converted(tmp_path: Path) -> None:
     out = []
     for i, t in enumerate(np.arange(0.0, 1.0, 0.01)):
-        ns = T0 + int(round(t * 1e9))
-        mt, m = tf_message(False, [transform_stamped(False, ns, "odom_ned", "base_link_frd", [1.0 + t, 2.0, -3.0],
-                                                     _yaw(0.2)[0])])
+        ns = T0 + round(t * 1e9)
+        tr = transform_stamped(False, ns, "odom_ned", "base_link_frd", [1.0 + t, 2.0, -3.0], _yaw(0.2)[0])
+        mt, m = tf_message(False, [tr])
         out.append(("/tf", mt, ns, m))
     f = load(write_messages(tmp_path / "ned.mcap", "mcap", out))
     o = f.odometry
@@ -151,9 +152,10 @@ def test_ned_root_and_frd_child_are_converted(tmp_path: Path) -> None:
 def test_an_odometry_topic_is_preferred_to_tf(tmp_path: Path) -> None:
     msgs = robot_tf(False)
     for t in np.arange(0.0, 4.0, 0.05):
-        ns = T0 + int(round(t * 1e9))
+        ns = T0 + round(t * 1e9)
         msgs.append(("/odom", "nav_msgs/msg/Odometry", ns,
-                     odometry_message(False, ns, "odom", "base_link", [t, 0, 0], [0, 0, 0, 1], [1, 0, 0], [0, 0, 0])))
+                     odometry_message(False, ns, "odom", "base_link", [t, 0, 0], [0, 0, 0, 1], [1, 0, 0],
+                                      [0, 0, 0])))
     p = write_messages(tmp_path / "both.mcap", "mcap", sorted(msgs, key=lambda x: x[2]))
     f = load(p)
     assert f.odometry.attrs["topic"] == "/odom" and len(f.odometry) == 80
@@ -165,7 +167,7 @@ def test_mocap_tree_with_propellers_and_one_transform_per_message_batch(tmp_path
     """world -> drone at 100 Hz moves; four propellers spin faster; a message carries several transforms."""
     out = []
     for t in np.arange(0.0, 2.0, 0.01):
-        ns = T0 + int(round(t * 1e9))
+        ns = T0 + round(t * 1e9)
         trs = [transform_stamped(False, ns, "world", "drone", [t, 0.0, 1.0], [1, 0, 0, 0])]
         trs += [transform_stamped(False, ns, "drone", f"prop{k}", [0.1, 0.1 * k, 0.0], _yaw(50 * t + k)[0])
                 for k in range(4)]
