@@ -402,10 +402,22 @@ def _fast(batch: RawBatch, idx: np.ndarray, ops: Sequence[_Op],
         cur.bad |= (used + 3 < size) if cdr else (used != size)
     out: dict[str, Column] = {}
     for path, v in cols.items():
-        if isinstance(v, dict):
+        if isinstance(v, dict) and v and isinstance(next(iter(v.values())), Strings):
+            v = _strings_by_slot([v[k] for k in sorted(v)])
+        elif isinstance(v, dict):
             v = np.stack([v[k] for k in sorted(v)], axis=1) if v else np.zeros((idx.size, 0))
         out[path] = v if isinstance(v, Strings) else _normal(v)
     return out, ~cur.bad
+
+
+def _strings_by_slot(slots: list[Strings]) -> Strings:
+    """One string column per element of a sequence of structs -> one Strings with an (N, n) index."""
+    values: list[str] = []
+    index = np.empty((slots[0].index.size, len(slots)), np.int64)
+    for k, s in enumerate(slots):
+        remap = np.array([_intern(values, v) for v in s.values], np.int64)
+        index[:, k] = remap[s.index]
+    return Strings(tuple(values) or ("",), index)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -495,6 +507,42 @@ def _intern(values: list[str], s: str) -> int:
     if s not in values:
         values.append(s)
     return values.index(s)
+
+
+def decode_vectorised(batch: RawBatch, typestore: Any, msgtype: str, paths: Sequence[str],
+                      cdr: bool = True) -> Decoded | None:
+    """Only the vectorised path of :func:`decode` (None when its plan cannot take the batch).
+
+    Rows it could not decode are not ``valid`` and their columns hold no meaning. A path through a
+    sequence of structs needs the same element count in every message; its string fields come as
+    one :class:`Strings` whose ``index`` is (N, n).
+    """
+    ops = compile_plan(typestore, msgtype, paths) if len(batch) else None
+    if ops is None:
+        return None
+    if cdr:
+        head = _gather(batch.data, np.clip(batch.start, 0, max(batch.data.size - 2, 0)), 2)
+        le = (head[:, 0] == 0) & (head[:, 1] == 1) & (batch.size >= 4)
+    else:
+        le = np.ones(len(batch), bool)
+    idx = np.flatnonzero(le)
+    try:
+        cols, ok = _fast(batch, idx, ops, cdr)
+    except _Unsupported:
+        return None
+    valid = np.zeros(len(batch), bool)
+    valid[idx[ok]] = True
+    full: dict[str, Column] = {}
+    for p, c in cols.items():
+        if isinstance(c, Strings):
+            index = np.zeros((len(batch),) + c.index.shape[1:], np.int64)
+            index[idx] = c.index
+            full[p] = Strings(c.values, index)
+        else:
+            a = np.zeros((len(batch),) + c.shape[1:], c.dtype)
+            a[idx] = c
+            full[p] = a
+    return Decoded(full, valid, int(np.count_nonzero(valid)))
 
 
 def decode(batch: RawBatch, typestore: Any, msgtype: str, paths: Sequence[str], cdr: bool = True,

@@ -483,10 +483,15 @@ def _quadratic_slope(t: np.ndarray, x: np.ndarray, k: int) -> np.ndarray:
     tau = t[idx] - t[:, None]                                   # (N, w)
     span = np.max(np.abs(tau), axis=1, keepdims=True)
     tau = tau / span
-    a = np.stack([np.ones_like(tau), tau, tau * tau], axis=-1)   # (N, w, 3)
-    ata = np.einsum("nwi,nwj->nij", a, a)
-    atx = np.einsum("nwi,nwd->nid", a, x[idx])
-    ok = np.linalg.cond(ata) < 1e8
+    tau2 = tau * tau
+    s = [np.full(n, float(w)), tau.sum(axis=1), tau2.sum(axis=1), (tau2 * tau).sum(axis=1),
+         (tau2 * tau2).sum(axis=1)]
+    ata = np.stack([s[0], s[1], s[2], s[1], s[2], s[3], s[2], s[3], s[4]], axis=1).reshape(n, 3, 3)
+    xw = x[idx]                                                  # (N, w, d)
+    atx = np.stack([xw.sum(axis=1), np.einsum("nw,nwd->nd", tau, xw), np.einsum("nw,nwd->nd", tau2, xw)],
+                   axis=1)
+    # det over the diagonal product (Hadamard ratio, 1 for orthogonal columns): near 0 = degenerate window
+    ok = np.linalg.det(ata) > 1e-10 * s[0] * s[2] * s[4]
     out = np.empty((n, x.shape[1]))
     if ok.any():
         out[ok] = np.linalg.solve(ata[ok], atx[ok])[:, 1, :] / span[ok]

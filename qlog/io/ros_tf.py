@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from .. import rotations as rot
-from .cdr_fast import RawBatch
+from .cdr_fast import RawBatch, decode_vectorised
 from .ros import Extracted, _attitude, _world_vectors
 
 TF_TYPES = frozenset({"tf2_msgs/msg/TFMessage", "tf/msg/tfMessage"})
@@ -30,12 +30,33 @@ MOVE_M = 0.01
 SAME_RATE = 0.95
 """Edges published at >= this fraction of the fastest candidate's rate count as equally fast."""
 
+MAX_VECTORISED = 256
+"""Messages with up to this many transforms are decoded by the vectorised path (grouped by count)."""
+
+TF_PATHS = ("transforms.header.stamp.sec", "transforms.header.stamp.nanosec", "transforms.header.frame_id",
+            "transforms.child_frame_id", *(f"transforms.transform.translation.{k}" for k in "xyz"),
+            *(f"transforms.transform.rotation.{k}" for k in "xyzw"))
+
 _DECODE_ERRORS = (AttributeError, KeyError, IndexError, ValueError, TypeError, OverflowError, MemoryError)
 
 
 def is_static_topic(topic: str) -> bool:
     """``/tf_static`` (and namespaced ``/robot/tf_static``): edges valid at every time."""
     return topic.rstrip("/").endswith("tf_static")
+
+
+def _counts(batch: RawBatch, cdr: bool) -> np.ndarray:
+    """Each message's transform count, the little-endian uint32 it starts with (-1: too short).
+
+    A big-endian message reads a wrong count here; the vectorised decoder rejects it anyway.
+    """
+    head = 4 if cdr else 0
+    ok = batch.size >= head + 4
+    if not batch.data.size:
+        return np.full(len(batch), -1, np.int64)
+    pos = np.where(ok, batch.start + head, 0)[:, None] + np.arange(4)
+    b = batch.data[np.clip(pos, 0, batch.data.size - 1)].astype(np.int64)
+    return np.where(ok, b[:, 0] | b[:, 1] << 8 | b[:, 2] << 16 | b[:, 3] << 24, -1)
 
 
 def _frame_name(s: str) -> str:
@@ -110,42 +131,81 @@ class TfTree:
             self.frames.append(name)
         return self._index[name]
 
-    def add(self, topic: str, batch: RawBatch, typestore: Any, msgtype: str, cdr: bool = True) -> int:
-        """Decode one batch of tf messages (rosbags' deserializer); returns how many did not decode."""
+    def add(self, topic: str, batch: RawBatch, typestore: Any, msgtype: str, cdr: bool = True,
+            fast: bool = True) -> tuple[int, int]:
+        """Decode one batch of tf messages; returns how many did not decode and how many went vectorised.
+
+        Messages are grouped by their transform count and each group is decoded by the vectorised
+        path (:func:`qlog.io.cdr_fast.decode_vectorised`); the rest go through rosbags' deserializer.
+        """
+        rows = self._rows.setdefault(topic, _Rows())
+        self._cache.pop(topic, None)
+        parts: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
+        done = np.zeros(len(batch), bool)
+        if fast and len(batch):
+            counts = _counts(batch, cdr)
+            rest = batch.size - (8 if cdr else 4)
+            done |= (counts == 0) & ((rest >= 0) & (rest <= 3) if cdr else rest == 0)   # no transforms
+            for n in np.unique(counts[(counts > 0) & (counts <= MAX_VECTORISED)]).tolist():
+                sel = np.flatnonzero(counts == n)
+                sub = RawBatch(batch.data, batch.start[sel], batch.size[sel], batch.log_time_ns[sel])
+                d = decode_vectorised(sub, typestore, msgtype, TF_PATHS, cdr)
+                if d is None or not d.valid.any():
+                    continue
+                ok = np.flatnonzero(d.valid)
+                parts.append((sel[ok], self._from_columns(d.columns, ok, sub.log_time_ns[ok])))
+                done[sel[ok]] = True
+        bad = 0
+        for i in np.flatnonzero(~done).tolist():
+            got = self._deserialize(batch.message(i), typestore, msgtype, cdr)
+            if got is None:
+                bad += 1
+            elif got["child"].size:
+                got["log_ns"] = np.full(got["child"].size, int(batch.log_time_ns[i]), np.int64)
+                parts.append((np.array([i]), got))
+        if parts:
+            # message order within the batch, whichever path decoded a message
+            key = np.concatenate([np.repeat(m, p["child"].size // m.size) for m, p in parts])
+            order = np.argsort(key, kind="stable")
+            for name in ("log_ns", "stamp_ns", "parent", "child", "xyz", "q_xyzw"):
+                getattr(rows, name).append(np.concatenate([p[name] for _, p in parts])[order])
+        return bad, int(np.count_nonzero(done))
+
+    def _from_columns(self, c: dict[str, Any], ok: np.ndarray, log_ns: np.ndarray) -> dict[str, np.ndarray]:
+        sec = np.asarray(c["transforms.header.stamp.sec"], np.int64)[ok]
+        n = sec.shape[1]
+        nsec = np.asarray(c["transforms.header.stamp.nanosec"], np.int64)[ok]
+
+        def ids(col: Any) -> np.ndarray:
+            table = np.array([self._id(v) for v in col.values], np.int64)
+            return table[col.index[ok]].ravel()
+
+        def stack(prefix: str, names: str) -> np.ndarray:
+            return np.stack([np.asarray(c[f"{prefix}.{k}"], float)[ok].ravel() for k in names], axis=1)
+
+        return {"log_ns": np.repeat(log_ns, n), "stamp_ns": (sec * 1_000_000_000 + nsec).ravel(),
+                "parent": ids(c["transforms.header.frame_id"]), "child": ids(c["transforms.child_frame_id"]),
+                "xyz": stack("transforms.transform.translation", "xyz"),
+                "q_xyzw": stack("transforms.transform.rotation", "xyzw")}
+
+    def _deserialize(self, raw: bytes, typestore: Any, msgtype: str, cdr: bool) -> dict[str, np.ndarray] | None:
         from rosbags.serde import SerdeError
 
         deser = typestore.deserialize_cdr if cdr else typestore.deserialize_ros1
-        rows = self._rows.setdefault(topic, _Rows())
-        self._cache.pop(topic, None)
-        log, stamp, par, chi, xyz, q = [], [], [], [], [], []
-        bad = 0
-        for i in range(len(batch)):
-            try:
-                msg = deser(batch.message(i), msgtype)
-                got = [(int(tr.header.stamp.sec) * 1_000_000_000 + int(tr.header.stamp.nanosec),
-                        self._id(tr.header.frame_id), self._id(tr.child_frame_id),
-                        (tr.transform.translation.x, tr.transform.translation.y, tr.transform.translation.z),
-                        (tr.transform.rotation.x, tr.transform.rotation.y, tr.transform.rotation.z,
-                         tr.transform.rotation.w)) for tr in msg.transforms]
-            except (SerdeError, *_DECODE_ERRORS):
-                bad += 1
-                continue
-            lt = int(batch.log_time_ns[i])
-            for s, p, c, v, r in got:
-                log.append(lt)
-                stamp.append(s)
-                par.append(p)
-                chi.append(c)
-                xyz.append(v)
-                q.append(r)
-        if log:
-            rows.log_ns.append(np.asarray(log, np.int64))
-            rows.stamp_ns.append(np.asarray(stamp, np.int64))
-            rows.parent.append(np.asarray(par, np.int64))
-            rows.child.append(np.asarray(chi, np.int64))
-            rows.xyz.append(np.asarray(xyz, float).reshape(-1, 3))
-            rows.q_xyzw.append(np.asarray(q, float).reshape(-1, 4))
-        return bad
+        try:
+            trs = deser(raw, msgtype).transforms
+            got = [(int(tr.header.stamp.sec) * 1_000_000_000 + int(tr.header.stamp.nanosec),
+                    self._id(tr.header.frame_id), self._id(tr.child_frame_id),
+                    (tr.transform.translation.x, tr.transform.translation.y, tr.transform.translation.z),
+                    (tr.transform.rotation.x, tr.transform.rotation.y, tr.transform.rotation.z,
+                     tr.transform.rotation.w)) for tr in trs]
+        except (SerdeError, *_DECODE_ERRORS):
+            return None
+        return {"stamp_ns": np.array([g[0] for g in got], np.int64),
+                "parent": np.array([g[1] for g in got], np.int64),
+                "child": np.array([g[2] for g in got], np.int64),
+                "xyz": np.array([g[3] for g in got], float).reshape(-1, 3),
+                "q_xyzw": np.array([g[4] for g in got], float).reshape(-1, 4)}
 
     def _arrays(self, topic: str) -> dict[str, np.ndarray]:
         if topic not in self._cache:

@@ -129,7 +129,8 @@ class TopicLog:
                 return
         if t.msgtype in TF_TYPES:
             t.count += len(batch)
-            bad = self._tf.add(topic, batch, typestore, t.msgtype, cdr)
+            bad, n_fast = self._tf.add(topic, batch, typestore, t.msgtype, cdr, fast=self.fast)
+            t.fast += n_fast
             if bad:
                 t.bad += bad
                 self.report.skip(f"undecodable {t.msgtype} message", bad)

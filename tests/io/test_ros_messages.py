@@ -123,6 +123,8 @@ def test_local_derivative_never_fits_across_a_wild_stamp() -> None:
     t2[20] = t2[19] + 1e-12                                            # all but coincident stamps
     d2 = local_derivative(t2, np.stack([2 * t2, t2**2, 0 * t2], 1))
     assert np.all(np.isfinite(d2)) and np.allclose(d2[:, 0], 2.0)
+    three = local_derivative(np.array([0.0, 1e-13, 1.0]), np.array([[0.0], [2e-13], [2.0]]))
+    assert np.allclose(three, 2.0)                           # degenerate quadratic: the straight-line slope
     runs = local_derivative(np.array([0.0, 0.5, 1.0, 5e6, 5e6 + 0.5]), np.array([[0.0], [1], [2], [7], [8]]))
     assert np.allclose(runs, 2.0)                                      # a run of two: difference quotient
     with pytest.raises(ValueError, match="strictly increasing"):

@@ -192,3 +192,57 @@ def test_damaged_tf_messages_are_counted_not_fatal(tmp_path: Path) -> None:
     assert sum(f.meta.report["skipped_reasons"].values()) == 3
     assert "undecodable tf2_msgs/msg/TFMessage message" in f.meta.report["skipped_reasons"]
     assert len(f.odometry) >= 47
+
+
+def _mixed_counts(ros1: bool) -> list:
+    """One transform per message on one publisher, five per message on another, an empty message."""
+    out = robot_tf(ros1, duration_s=1.0)
+    for t in np.arange(0.0, 1.0, 0.02):
+        ns = T0 + round(t * 1e9) + 500_000
+        trs = [transform_stamped(ros1, ns, "base_link", f"joint{k}", [0.1 * k, 0, 0], _pitch(t + k)[0])
+               for k in range(5)]
+        mt, m = tf_message(ros1, trs)
+        out.append(("/tf", mt, ns, m))
+    mt, m = tf_message(ros1, [])
+    out.append(("/tf", mt, T0 + 3, m))
+    return sorted(out, key=lambda x: x[2])
+
+
+@pytest.mark.parametrize("container", ["rosbag1", "mcap"])
+def test_vectorised_tf_decoding_equals_rosbags_deserializer(tmp_path: Path, container: str) -> None:
+    ros1 = container == "rosbag1"
+    p = _write(tmp_path, container, _mixed_counts(ros1))
+    for child in ("base_link", "joint3"):
+        fast = load(p, mapping={"odometry": f"/tf:{child}"})
+        slow = load(p, mapping={"odometry": f"/tf:{child}"}, fast_decode=False)
+        assert not any("decoded one by one" in n for n in fast.meta.report["notes"])
+        assert any("decoded one by one" in n for n in slow.meta.report["notes"])
+        assert len(fast.odometry) == len(slow.odometry) == 50 and fast.meta.issues == slow.meta.issues
+        for k, v in fast.odometry.arrays().items():
+            assert np.array_equal(v, getattr(slow.odometry, k)), (child, k)
+
+
+def test_damaged_tf_files_give_a_flight_or_one_line_error(tmp_path: Path) -> None:
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from mutations import corpus
+
+    from qlog.errors import QlogError
+
+    data = _write(tmp_path, "mcap", _mixed_counts(False)).read_bytes()
+    outcomes = set()
+    for m in corpus(data, per_kind=3):
+        p = tmp_path / f"{m.name}.mcap"
+        p.write_bytes(m.data)
+        try:
+            f = load(p, format="mcap")
+        except QlogError as e:
+            assert str(e) and "\n" not in str(e), m.name
+            outcomes.add("error")
+            continue
+        assert f.meta.report["status"] in ("complete", "truncated", "malformed"), m.name
+        if f.odometry is not None:
+            assert np.all(np.isfinite(f.odometry.pos_w_m)) and np.all(np.diff(f.odometry.t_s) > 0)
+        outcomes.add("flight")
+    assert outcomes == {"error", "flight"}
