@@ -188,7 +188,8 @@ class TfTree:
                 "xyz": stack("transforms.transform.translation", "xyz"),
                 "q_xyzw": stack("transforms.transform.rotation", "xyzw")}
 
-    def _deserialize(self, raw: bytes, typestore: Any, msgtype: str, cdr: bool) -> dict[str, np.ndarray] | None:
+    def _deserialize(self, raw: bytes, typestore: Any, msgtype: str,
+                     cdr: bool) -> dict[str, np.ndarray] | None:
         from rosbags.serde import SerdeError
 
         deser = typestore.deserialize_cdr if cdr else typestore.deserialize_ros1
