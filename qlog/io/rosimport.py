@@ -293,7 +293,9 @@ class TopicLog:
     def _nothing_text(self) -> str:
         """Why a log gave no stream at all, with its topics (the one line a user gets)."""
         mappable = [t for t in self._data.values() if converter_for(t.msgtype, t.stream is not None)]
-        if not mappable:
+        if not self.topics:
+            why = "no topic could be read"
+        elif not mappable:
             why = "no topic has a message type qlog imports (imu, odometry, motors)"
         else:
             why = "; ".join(f"{k}: {v}" for k, v in self.report.unavailable.items()
@@ -302,6 +304,12 @@ class TopicLog:
             lost = self.report.records_skipped
             if lost:
                 why += f" ({lost} message(s) skipped: {', '.join(self.report.skipped_reasons)})"
+        lost = self.report.lost_bytes
+        if lost:
+            why += (f"; the file is damaged ({len(lost)} lost byte range(s), first {lost[0]['start']}.."
+                    f"{lost[0]['end']}: {lost[0]['reason']})")
+        elif self.report.truncated_tail_bytes:
+            why += f"; the file is truncated ({self.report.truncated_tail_bytes} bytes of its tail unreadable)"
         return (f"{self.path}: nothing to import: {why}; {topics_text(self.topics)}; map a topic with "
                 f"--map STREAM=TOPIC (types qlog reads: {', '.join(_known_short())})")
 
