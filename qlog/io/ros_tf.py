@@ -96,7 +96,7 @@ class _Edge:
 
     @property
     def rate_hz(self) -> float:
-        span = float(self.t_ns[-1] - self.t_ns[0]) * 1e-9 if self.t_ns.size else 0.0
+        span = (float(self.t_ns[-1]) - float(self.t_ns[0])) * 1e-9 if self.t_ns.size else 0.0
         return (self.t_ns.size - 1) / span if span > 0 else 0.0
 
     @property
@@ -366,12 +366,14 @@ def _unit(q: np.ndarray) -> np.ndarray:
 def _interpolate(e: _Edge, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """Edge translation (lerp) and rotation (slerp) at ``t_ns``, held outside its span; held count."""
     q = _unit(e.q_wxyz)
-    ok = np.isfinite(q).all(axis=1) & np.isfinite(e.xyz).all(axis=1)
-    ok[1:] &= np.diff(e.t_ns) > 0
-    if not ok.any():
+    ok = np.flatnonzero(np.isfinite(q).all(axis=1) & np.isfinite(e.xyz).all(axis=1))
+    if not ok.size:
         return np.full((t_ns.size, 3), np.nan), np.full((t_ns.size, 4), np.nan), 0
-    ts = (e.t_ns[ok] - e.t_ns[ok][0]).astype(float) * 1e-9
-    tn = (t_ns - e.t_ns[ok][0]).astype(float) * 1e-9
+    base = float(e.t_ns[ok[0]])
+    ts = (e.t_ns[ok].astype(float) - base) * 1e-9
+    ok = ok[np.concatenate([[True], np.diff(ts) > 0])]     # strictly increasing, as slerp needs
+    ts = (e.t_ns[ok].astype(float) - base) * 1e-9
+    tn = (t_ns.astype(float) - base) * 1e-9
     xyz = np.stack([np.interp(tn, ts, e.xyz[ok][:, k]) for k in range(3)], axis=1)
     held = int(np.count_nonzero((tn < ts[0]) | (tn > ts[-1])))
     return xyz, rot.slerp(tn, ts, q[ok]), held

@@ -97,7 +97,7 @@ class TopicLog:
         if mapped is not None and conv.kind != kind_of(mapped):
             raise QlogError(f"{self.path}: --map {mapped}={topic}: {msgtype} gives a {conv.kind} stream, "
                             f"not {kind_of(mapped)}")
-        static_tf = msgtype in TF_TYPES and is_static_topic(topic)    # needed by a tf topic mapped
+        static_tf = msgtype in TF_TYPES and is_static_topic(topic)    # a mapped /tf needs /tf_static
         if mapped is None and conv is not None and conv.kind in self._mapped_kinds and not static_tf:
             conv = None
         t = _Topic(topic, msgtype, mapped, self.mapping[mapped][1] if mapped else "", conv,
