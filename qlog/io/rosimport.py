@@ -309,7 +309,7 @@ class TopicLog:
             why += (f"; the file is damaged ({len(lost)} lost byte range(s), first {lost[0]['start']}.."
                     f"{lost[0]['end']}: {lost[0]['reason']})")
         elif self.report.truncated_tail_bytes:
-            why += f"; the file is truncated ({self.report.truncated_tail_bytes} bytes of its tail unreadable)"
+            why += f"; the file is truncated ({self.report.truncated_tail_bytes} tail bytes unreadable)"
         return (f"{self.path}: nothing to import: {why}; {topics_text(self.topics)}; map a topic with "
                 f"--map STREAM=TOPIC (types qlog reads: {', '.join(_known_short())})")
 
