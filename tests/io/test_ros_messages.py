@@ -184,3 +184,21 @@ def test_stamps_closer_than_float_resolution_after_a_wild_t0_are_duplicates(tmp_
     s = f.meta.report["streams"]["imu"]
     assert s["duplicates"] == 1 and np.all(np.diff(f.imu.t_s) > 0) and len(f.imu) == len(truth.imu) - 1
     assert any(i.kind == "gap" and i.where == "imu" for i in f.meta.issues)    # the wild stamp is visible
+
+
+@pytest.mark.parametrize(("at", "jump_s"), [(-1, 2_000_000), (0, -1_000_000)])
+def test_pose_mcap_with_a_wild_stamp_in_both_clocks_loads(tmp_path: Path, at: int, jump_s: int) -> None:
+    """These files raised numpy.linalg.LinAlgError: Singular matrix in local_derivative."""
+    truth = small_flight(imu_hz=50.0, odom_hz=100.0, duration_s=2.0)
+    h = stamps_ns(truth, "odometry").copy()
+    h[at] += jump_s * 10**9
+    topics = {"pose": "/pose", "odometry": None, "motors": None, "imu": None}
+    f = load(write_mcap(truth, tmp_path / "w.mcap", topics=topics, header_ns={"pose": h}, log_ns={"pose": h}),
+             format="mcap")
+    o = f.odometry
+    keep = np.ones(len(truth.odometry), bool)
+    keep[at] = False
+    assert np.array_equal(f.meta.t0_ns + np.round(o.t_s * 1e9).astype(np.int64), h[keep])
+    assert any(i.kind == "isolated_samples" and i.where == "odometry" for i in f.meta.issues)
+    assert np.allclose(o.pos_w_m, truth.odometry.pos_w_m[keep], atol=1e-12)
+    assert np.allclose(o.vel_w_m_s[3:-3], truth.odometry.vel_w_m_s[keep][3:-3], atol=1e-3)
