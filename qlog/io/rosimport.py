@@ -22,6 +22,7 @@ from ..report import ImportReport, StreamReport, finish_report, sanitize_time
 from . import ImportOptions, sha256_of
 from .cdr_fast import RawBatch, Strings, decode
 from .ros import Converter, Extracted, converter_for, derive_motion, field_paths, is_reference_topic
+from .ros_tf import TF_TYPES, TfTree, is_static_topic
 
 CLOCK_JUMP_S = 1.0
 """A message-clock step this large that log time does not share is a clock jump."""
@@ -74,6 +75,8 @@ class TopicLog:
         self._mapped_kinds = {kind_of(s) for s in self.mapping}
         self._sha = _Background(sha256_of, self.path)
         self._size: int | None = None
+        self._tf = TfTree()
+        self._tf_used: set[str] = set()
 
     def declare(self, topic: str, msgtype: str, count: int | None = None) -> bool:
         """Record a topic; True if its messages are to be decoded.
@@ -94,7 +97,8 @@ class TopicLog:
         if mapped is not None and conv.kind != kind_of(mapped):
             raise QlogError(f"{self.path}: --map {mapped}={topic}: {msgtype} gives a {conv.kind} stream, "
                             f"not {kind_of(mapped)}")
-        if mapped is None and conv is not None and conv.kind in self._mapped_kinds:
+        static_tf = msgtype in TF_TYPES and is_static_topic(topic)    # a mapped /tf needs /tf_static
+        if mapped is None and conv is not None and conv.kind in self._mapped_kinds and not static_tf:
             conv = None
         t = _Topic(topic, msgtype, mapped, self.mapping[mapped][1] if mapped else "", conv,
                    series=_Series(self._hint(count)))
@@ -123,6 +127,14 @@ class TopicLog:
                                          f"qlog reads; topic ignored")
                 t.converter = None
                 return
+        if t.msgtype in TF_TYPES:
+            t.count += len(batch)
+            bad, n_fast = self._tf.add(topic, batch, typestore, t.msgtype, cdr, fast=self.fast)
+            t.fast += n_fast
+            if bad:
+                t.bad += bad
+                self.report.skip(f"undecodable {t.msgtype} message", bad)
+            return
         d = decode(batch, typestore, t.msgtype, t.paths, cdr=cdr, fast=self.fast)
         t.count += len(batch)
         t.fast += d.fast
@@ -151,12 +163,25 @@ class TopicLog:
                 raise MissingDataError(f"{self.path}: --map {stream}={topic}: no such topic; "
                                        f"{topics_text(self.topics)}")
             chosen[stream] = self._data[topic]
+            if chosen[stream].msgtype in TF_TYPES:
+                self._tf_pose(stream, chosen[stream], self.mapping[stream][1])
         for kind in STREAMS:
             if kind in self._mapped_kinds:
                 continue
             cands = [t for t in self._data.values() if t.converter is not None and t.converter.kind == kind
                      and t.stream is None and t.series.n]
             if kind == "odometry":
+                tf = [t for t in self._data.values() if t.msgtype in TF_TYPES and t.converter is not None
+                      and t.stream is None and not is_static_topic(t.name)]
+                if tf and not cands:
+                    for t in tf:
+                        self._tf_pose(kind, t, "")
+                    cands = [t for t in tf if t.series.n]
+                elif tf:
+                    names = ", ".join(t.name for t in tf)
+                    self.report.notes.append(f"odometry: tf topic(s) {names} not used "
+                                             f"(odometry topics present); --map odometry=TOPIC:FRAME imports "
+                                             f"a frame's pose from the transforms")
                 refs = [t for t in cands if is_reference_topic(t.name)]
                 for t in refs:
                     self.report.notes.append(f"{t.name} ({t.msgtype}) not taken as odometry: its name marks "
@@ -173,6 +198,30 @@ class TopicLog:
             chosen[kind] = best
         return chosen
 
+    def _tf_pose(self, stream: str, t: _Topic, child: str) -> None:
+        """Fill a tf topic's series with the pose of ``child`` (chosen by rate and motion if empty)."""
+        if t.series.n or not self._tf.has_edges(t.name):
+            return
+        reason = f"chosen with --map {stream}={t.name}:{child}"
+        if not child:
+            choice = self._tf.choose(t.name)
+            if choice is None:
+                return
+            child, reason = choice.child, f"chosen because {choice.reason}"
+        try:
+            log_ns, ext, notes = self._tf.pose(t.name, child)
+        except KeyError:
+            frames = self._tf.frame_list(t.name)
+            listed = ", ".join(frames[:TOPICS_LISTED]) + (" ..." if len(frames) > TOPICS_LISTED else "")
+            raise MissingDataError(f"{self.path}: --map {stream}={t.name}:{child}: no transform to frame "
+                                   f"{child!r} on {t.name}; its child frames: {listed or 'none'}") from None
+        self.report.notes.extend(f"{stream}: {n}" for n in notes)
+        why = (f"pose of {ext.attrs['child_frame_id']} from {t.name} along {ext.attrs['tf_chain']}: "
+               f"{reason}; another frame: --map {stream}={t.name}:FRAME")
+        ext.issues.append(("tf_child_frame", why))
+        t.series.append(log_ns, ext)
+        self._tf_used |= {n for n in self._data if is_static_topic(n) and self._tf.has_edges(n)}
+
     def flight(self, layout: str, clock: str = "", params: dict[str, Any] | None = None) -> Flight:
         """Build the flight from the decoded topics (call once, after the whole container was read)."""
         rep = self.report
@@ -187,8 +236,7 @@ class TopicLog:
             if got is not None:
                 series[stream] = got[:2] + (t,)
                 handling[stream] = got[2]
-        streams = {}
-        t0 = min((int(s[0][0]) for s in series.values() if s[0].size), default=0)
+        prepared: dict[str, tuple[np.ndarray, dict[str, np.ndarray], int, int, Extracted, _Topic]] = {}
         for stream, (stamps, ext, t) in series.items():
             idx, dup, ooo = sanitize_time(stamps)
             if dup or ooo:
@@ -196,16 +244,28 @@ class TopicLog:
                 fields = {k: v[idx] for k, v in ext.fields.items()}
             else:
                 fields = dict(ext.fields)
-            t_s = (stamps - t0).astype(np.float64) * 1e-9
             ext.fields = {}
-            if ext.derive and t_s.size:
-                vel, rate = derive_motion(t_s, fields["pos_w_m"], fields["q_wb"])
-                fields["vel_w_m_s"], fields["rate_b_rad_s"] = vel, rate
+            if ext.derive and stamps.size:
+                # differentiated on the stream's own clock, before t0, so a dropped wild pose cannot set t0
+                stamps, fields = self._derive(stream, t, stamps, fields, ext, issues)
+            if stamps.size:
+                prepared[stream] = (stamps, fields, dup, ooo, ext, t)
+        streams = {}
+        t0 = min((int(p[0][0]) for p in prepared.values()), default=0)
+        for stream, (stamps, fields, dup, ooo, ext, t) in prepared.items():
+            t_s = (stamps - t0).astype(np.float64) * 1e-9
+            if t_s.size > 1 and not np.all(np.diff(t_s) > 0):
+                # distinct ns stamps closer than float64 resolves this far from t0 (a wild stamp moved t0)
+                same = np.concatenate([[True], np.diff(t_s) > 0])
+                dup += int(np.count_nonzero(~same))
+                t_s = t_s[same]
+                fields = {k: v[same] for k, v in fields.items()}
+            issues.extend(Issue(kind, msg, stream) for kind, msg in ext.issues)
             attrs = dict(ext.attrs, topic=t.name, msgtype=t.msgtype)
             streams[stream] = STREAM_TYPES[kind_of(stream)](t_s, attrs=attrs, **fields)
             rep.streams[stream] = StreamReport(0, 0.0, 0.0, duplicates=dup, out_of_order=ooo,
                                                time_handling=handling[stream])
-            rep.records_kept += int(idx.size)
+            rep.records_kept += int(t_s.size)
             rep.conversions.extend(f"{stream}: {c}" for c in dict.fromkeys(ext.conversions))
             if t.fast < t.count:
                 rep.notes.append(f"{t.name}: {t.count - t.fast} of {t.count} messages decoded one by one "
@@ -214,8 +274,12 @@ class TopicLog:
         for kind in STREAMS:
             if kind not in streams and not any(kind_of(s) == kind for s in streams):
                 rep.unavailable.setdefault(kind, _why_missing(kind, self.topics))
-        unused = [f"{n} ({m})" for n, m in self.topics.items()
-                  if n not in {t.name for t in chosen.values()}]
+        if not streams:
+            raise MissingDataError(self._nothing_text())
+        used = {t.name for t in chosen.values()}
+        if any(t.msgtype in TF_TYPES for t in chosen.values()):
+            used |= self._tf_used
+        unused = [f"{n} ({m})" for n, m in self.topics.items() if n not in used]
         if unused:
             more = " ..." if len(unused) > 40 else ""
             rep.notes.append("topics not imported: " + ", ".join(unused[:40]) + more)
@@ -225,6 +289,63 @@ class TopicLog:
             vehicle=None, issues=tuple(issues),
             params={"topics": dict(self.topics), **(params or {})})
         return finish_report(Flight(meta, streams), rep)
+
+    def _nothing_text(self) -> str:
+        """Why a log gave no stream at all, with its topics (the one line a user gets)."""
+        mappable = [t for t in self._data.values() if converter_for(t.msgtype, t.stream is not None)]
+        if not self.topics:
+            why = "no topic could be read"
+        elif not mappable:
+            why = "no topic has a message type qlog imports (imu, odometry, motors)"
+        else:
+            why = "; ".join(f"{k}: {v}" for k, v in self.report.unavailable.items()
+                            if not v.startswith("no topic of type"))
+            why = why or "no topic had a usable message"
+            lost = self.report.records_skipped
+            if lost:
+                why += f" ({lost} message(s) skipped: {', '.join(self.report.skipped_reasons)})"
+        lost = self.report.lost_bytes
+        if lost:
+            why += (f"; the file is damaged ({len(lost)} lost byte range(s), first {lost[0]['start']}.."
+                    f"{lost[0]['end']}: {lost[0]['reason']})")
+        elif self.report.truncated_tail_bytes:
+            why += f"; the file is truncated ({self.report.truncated_tail_bytes} tail bytes unreadable)"
+        return (f"{self.path}: nothing to import: {why}; {topics_text(self.topics)}; map a topic with "
+                f"--map STREAM=TOPIC (types qlog reads: {', '.join(_known_short())})")
+
+    def _derive(self, stream: str, t: _Topic, stamps: np.ndarray, fields: dict[str, np.ndarray],
+                ext: Extracted, issues: list[Issue]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Velocity (and body rates, with an orientation) differentiated from the poses at ``stamps`` (ns).
+
+        A pose with no neighbour near enough to differentiate (alone between two gaps, such as a
+        wild stamp) has no velocity: it is dropped and counted; a stream of such poses keeps its
+        poses and goes without velocity.
+        """
+        t_s = (stamps - stamps[0]).astype(np.float64) * 1e-9
+        vel, rate = derive_motion(t_s, fields["pos_w_m"], fields.get("q_wb"))
+        derived = {"vel_w_m_s": vel}
+        if rate is not None and "rate_b_rad_s" not in fields:
+            derived["rate_b_rad_s"] = rate
+        ok = np.ones(t_s.size, bool)
+        for a in derived.values():
+            ok &= np.isfinite(a).all(axis=1)
+        if not ok.any():
+            self.report.notes.append(f"{stream}: {', '.join(derived)} from {t.name} unavailable: no two "
+                                     f"poses close enough in time to differentiate")
+            ext.attrs.pop("vel_derived", None)
+            if "rate_b_rad_s" in derived:
+                ext.attrs.pop("rate_derived", None)
+            return stamps, fields
+        fields.update(derived)
+        if not ok.all():
+            n = int(np.count_nonzero(~ok))
+            self.report.skip(f"{stream}: isolated pose, velocity undefined", n)
+            issues.append(Issue("isolated_samples", f"{n} pose(s) from {t.name} have no neighbour within the "
+                                                    f"differentiation window (wild stamps or gaps); dropped",
+                                stream))
+            stamps = stamps[ok]
+            fields = {k: v[ok] for k, v in fields.items()}
+        return stamps, fields
 
     def _extract(self, stream: str, t: _Topic,
                  issues: list[Issue]) -> tuple[np.ndarray, Extracted, str] | None:
@@ -401,7 +522,7 @@ class _Series:
         assert e is not None
         out = Extracted(e.kind, {k[2:]: v for k, v in merged.items() if k.startswith("f:")},
                         merged.get("stamp"), e.stamp_source, dict(e.attrs), list(self.conversions), e.derive,
-                        {k[2:]: v for k, v in merged.items() if k.startswith("a:")})
+                        {k[2:]: v for k, v in merged.items() if k.startswith("a:")}, list(e.issues))
         return merged["log"], out, notes
 
 
@@ -422,16 +543,29 @@ def _known_types() -> list[str]:
     return list(CONVERTERS) + list(ARRAY_TYPES)
 
 
+def _known_short() -> list[str]:
+    from .ros import CONVERTERS
+
+    return sorted(CONVERTERS) + ["std_msgs/msg/*MultiArray (motors, mapped only)"]
+
+
 def one_line(e: object) -> str:
     """An exception's text on one line (library messages such as YAML errors span several)."""
     return " ".join(str(e).split())
 
 
+TOPICS_LISTED = 30
+"""Topics named in one error message; a bag with hundreds of topics gets a count for the rest."""
+
+
 def topics_text(topics: dict[str, str]) -> str:
-    """``topics present: /a (type), /b (type)`` for error messages."""
+    """``topics present: /a (type), /b (type)`` for error messages (the first :data:`TOPICS_LISTED`)."""
     if not topics:
         return "the log holds no topics"
-    return "topics present: " + ", ".join(f"{n} ({m})" for n, m in sorted(topics.items()))
+    items = sorted(topics.items())
+    more = f", ... and {len(items) - TOPICS_LISTED} more" if len(items) > TOPICS_LISTED else ""
+    return (f"{len(items)} topic(s) present: " + ", ".join(f"{n} ({m})" for n, m in items[:TOPICS_LISTED])
+            + more)
 
 
 def _why_missing(kind: str, topics: dict[str, str]) -> str:
