@@ -46,7 +46,9 @@ class ImportReport:
     """What an import read, kept and lost.
 
     status is ``complete`` (nothing lost), ``truncated`` (only the tail of the
-    file was lost) or ``malformed`` (bytes inside the file were lost).
+    file was lost: an incomplete last record, or ``truncated_reason`` says what
+    evidence shows the file ends early) or ``malformed`` (bytes inside the file
+    were lost).
     """
 
     format: str = ""
@@ -59,6 +61,7 @@ class ImportReport:
     skipped_reasons: dict[str, int] = field(default_factory=dict)
     lost_bytes: list[dict[str, Any]] = field(default_factory=list)
     truncated_tail_bytes: int = 0
+    truncated_reason: str = ""
     conversions: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     streams: dict[str, StreamReport] = field(default_factory=dict)
@@ -176,10 +179,12 @@ def finish_report(flight: Flight, rep: ImportReport, nominal_hz: dict[str, float
         issues.append(Issue("lost_bytes", f"bytes {lost['start']}..{lost['end']} lost: {lost['reason']}", "file"))
     if rep.truncated_tail_bytes:
         issues.append(Issue("truncated", f"last {rep.truncated_tail_bytes} byte(s) form an incomplete record", "file"))
+    if rep.truncated_reason:
+        issues.append(Issue("truncated", rep.truncated_reason, "file"))
     for what, why in rep.unavailable.items():
         issues.append(Issue("unavailable", f"{what} unavailable because {why}", what))
     if rep.lost_bytes:
         rep.status = "malformed"
-    elif rep.truncated_tail_bytes:
+    elif rep.truncated_tail_bytes or rep.truncated_reason:
         rep.status = "truncated"
     return flight.with_meta(report=rep.to_dict(), issues=tuple(issues))

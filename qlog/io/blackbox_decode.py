@@ -47,10 +47,11 @@ VALID_I, VALID_P, VALID_G, VALID_H, VALID_S, VALID_E = range(8, 14)
 CORRUPT, UNKNOWN_BYTES, DESYNC_I, DESYNC_P, NOREF_P, BAD_EVENT, LOST_DROPPED = range(14, 21)
 N_STATS = 21
 
-LOST_CORRUPT, LOST_GARBAGE, LOST_JUMP = 1, 2, 3
+LOST_CORRUPT, LOST_GARBAGE, LOST_JUMP, LOST_EVENT = 1, 2, 3, 4
 LOST_REASONS = {LOST_CORRUPT: "corrupt frame (the next byte does not start a frame, or the frame is too long)",
                 LOST_GARBAGE: "bytes that do not start a known frame",
-                LOST_JUMP: "main frame rejected: time or loop iteration jumped"}
+                LOST_JUMP: "main frame rejected: time or loop iteration jumped",
+                LOST_EVENT: "event frame of an unknown type"}
 
 MAX_TIME_JUMP = 10 * 1000000
 MAX_ITER_JUMP = 500 * 10
@@ -188,6 +189,9 @@ def decode_log(buf, end, enc, pred, sgn, nfields, cfg, main, slow, slow_at, even
         if ft == 5:
             if not known:
                 stats[BAD_EVENT] += 1
+                if lost_start < 0:
+                    lost_start = start
+                    lost_reason = LOST_EVENT
                 continue
             stats[VALID_E] += 1
             if ev[0] == 14:

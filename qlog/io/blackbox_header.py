@@ -19,6 +19,7 @@ from . import blackbox_fields as bf
 
 LOG_START = b"H Product:Blackbox flight data recorder by Nicholas Sherlock\n"
 MAGIC = b"H Product:Blackbox flight data recorder"
+DATA_VERSION = b"\nH Data version:"
 MAX_HEADER_LINE = 1024
 ENCODINGS = {0: "signed VB", 1: "unsigned VB", 3: "negative 14-bit", 6: "tag8_8svb", 7: "tag2_3s32",
              8: "tag8_4s16", 9: "null", 10: "tag2_3svariable"}
@@ -26,6 +27,19 @@ PREDICTORS = set(range(12))
 _INT = re.compile(r"^-?\d+$")
 _INTS = re.compile(r"^-?\d+(,-?\d+)+$")
 _FLOAT = re.compile(r"^-?\d+\.\d*$")
+_FIELD = re.compile(r"^Field ([IPGHS]) (name|signed|predictor|encoding)$")
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?$")
+_PADDING = re.compile(rb"[\x00\xff]+")
+_MERGED = re.compile(r"H [A-Za-z][\w .]*:")
+FIELD_KEYS = tuple(f"Field {t} {w}" for t in "IPGHS" for w in ("name", "signed", "predictor", "encoding"))
+DECODE_KEYS = ("Data version", "I interval", "P interval", "P ratio", "minthrottle", "maxthrottle", "vbatref",
+               "motorOutput", "Firmware type", "Firmware revision", "gyro_scale", "gyro.scale", "acc_1G",
+               "looptime", "pid_process_denom", "motor_pwm_protocol", "fast_pwm_protocol", "motor_poles",
+               "debug_mode", "blackbox_high_resolution", "vbat_scale")
+"""Header names the decoder or the stream conversion reads: a line one byte away from one is repaired."""
+KNOWN_KEYS = FIELD_KEYS + DECODE_KEYS
+_NEVER_WRITTEN = ("Field P name", "Field P signed")
+_FIELD_LIKE = re.compile(r"^\W?[Ff]\w{3,5} \w \w{3,9}$")
 
 
 class HeaderError(ValueError):
@@ -39,6 +53,8 @@ class Header:
     start, data_start, end : byte offsets in the file of the log, its first data frame and its end
     values : header name -> raw value string (all lines other than the field definitions)
     frames : frame type letter -> {"name": [...], "signed": [...], "predictor": [...], "encoding": [...]}
+    lines : header name (``Field I name`` for definitions) -> byte range of its line
+    damaged : (start, stop, reason) of every header byte range that did not parse cleanly
     """
 
     start: int
@@ -46,6 +62,8 @@ class Header:
     end: int
     values: dict[str, str] = field(default_factory=dict)
     frames: dict[str, dict[str, list]] = field(default_factory=dict)
+    lines: dict[str, tuple[int, int]] = field(default_factory=dict)
+    damaged: list[tuple[int, int, str]] = field(default_factory=list)
 
     def get_int(self, name: str, default: int) -> int:
         try:
@@ -70,45 +88,139 @@ class Header:
 
 
 def split_logs(data: bytes) -> list[tuple[int, int]]:
-    """(start, end) byte offsets of every log in the file, in order."""
+    """(start, end) byte offsets of every log in the file, in order.
+
+    A log starts at its ``H Product:`` line; a log whose product line is damaged starts at its
+    ``H Data version:`` line (the second line of every header) when that line is not preceded by a
+    product line. The damaged product line is then left outside every log (the caller reports it).
+    """
     starts = [m.start() for m in re.finditer(re.escape(LOG_START), data)]
+    for m in re.finditer(re.escape(DATA_VERSION), data):
+        at = m.start() + 1
+        if data[max(0, at - len(LOG_START)):at] != LOG_START:
+            starts.append(at)
+    starts.sort()
     return [(s, e) for s, e in zip(starts, starts[1:] + [len(data)])]
 
 
 def parse_header(data: bytes, start: int, end: int) -> Header:
     """Read the header lines of the log at [start, end) up to its first data frame.
 
-    ``data_start`` is ``end`` when no data frame follows the header.
+    ``data_start`` is ``end`` when no data frame follows the header. Lines that do not parse (not
+    printable text, no ``name:value``, a field definition that is not a list of names or integers) are
+    recorded in ``damaged`` with their byte range; a field-definition line whose name is one byte away
+    from a known one (``H Field I nXme:``) is read under the known name and also recorded.
     """
     h = Header(start, end, end)
+    garbage = -1
     p = start
     while p < end:
         c = data[p]
-        if c == 0x48 and p + 1 < end and data[p + 1] == 0x20:  # "H "
-            nl = data.find(b"\n", p + 2, min(end, p + 2 + MAX_HEADER_LINE))
+        is_line = c == 0x48 and p + 1 < end and data[p + 1] == 0x20  # "H "
+        nl = data.find(b"\n", p + 1, min(end, p + 2 + MAX_HEADER_LINE))
+        if not is_line and nl >= 0 and _looks_like_line(data, p, nl, end):
+            is_line = True  # a header line whose "H " is damaged
+        if is_line:
+            if garbage >= 0:
+                h.damaged.append((garbage, p, "bytes between header lines that are not a header line"))
+                garbage = -1
             if nl < 0:
+                if end - p <= MAX_HEADER_LINE:  # the log ends inside this line
+                    h.damaged.append((p, end, "incomplete header line at the end of the log"))
+                    p = end
+                    break
+                h.damaged.append((p, p + 2, "header line without an end within 1024 bytes"))
                 p += 2
                 continue
-            line = data[p + 2:nl]
+            _header_line(h, data, p, nl)
             p = nl + 1
-            if b"\0" in line or b":" not in line:
-                continue
-            name, _, value = line.decode("latin-1").partition(":")
-            m = re.match(r"^Field (.) (name|signed|predictor|encoding)$", name)
-            if m:
-                d = h.frames.setdefault(m.group(1), {})
-                if m.group(2) == "name":
-                    d["name"] = [re.sub(r"^gyroData", "gyroADC", x) for x in value.split(",")]
-                else:
-                    d[m.group(2)] = [_to_int(x) for x in value.split(",")]
-            else:
-                h.values[name] = value
             continue
         if chr(c) in "IPGHSE":
             h.data_start = p
             break
+        if c in (0x00, 0xFF):  # erased flash or SD padding: not data, not damage
+            if garbage >= 0:
+                h.damaged.append((garbage, p, "bytes between header lines that are not a header line"))
+                garbage = -1
+            p = _PADDING.match(data, p).end()
+            continue
+        if garbage < 0:
+            garbage = p
         p += 1
+    if garbage >= 0:
+        h.damaged.append((garbage, p, "bytes between header lines that are not a header line"))
     return h
+
+
+def _looks_like_line(data: bytes, p: int, nl: int, end: int) -> bool:
+    """data[p:nl] is a header line with a damaged start: text with a ':' followed by a line or a frame."""
+    seg = data[p:nl]
+    if len(seg) < 6 or b":" not in seg or not (seg[0] == 0x48 or seg[1] == 0x20):
+        return False
+    if sum(0x20 <= b < 0x7F for b in seg) < 0.9 * len(seg):
+        return False
+    return nl + 1 >= end or data[nl + 1] in b"IPGHSE"
+
+
+def _header_line(h: Header, data: bytes, p: int, nl: int) -> None:
+    """Parse the line data[p:nl] (``H name:value``) into h, or record it as damaged."""
+    raw = data[p:nl]
+    line = raw[2:].decode("latin-1")
+    damaged = raw[:2] != b"H "
+    bad = any(not 0x20 <= b < 0x7F for b in raw[2:])
+    name, colon, value = line.partition(":")
+    key = None
+    if name in FIELD_KEYS:
+        key = name
+    elif name not in KNOWN_KEYS:
+        key = _repair_key(line, h)
+        if key is not None:
+            value = line[len(key) + 1:]
+            damaged = True
+            if key not in FIELD_KEYS:
+                h.damaged.append((p, nl + 1, f"damaged header line {_show(raw)}; read as 'H {key}:'"))
+                h.values[key] = value
+                h.lines[key] = (p, nl + 1)
+                return
+    if key is None and (bad or not colon or _MERGED.search(value) or _FIELD_LIKE.match(name)):
+        h.damaged.append((p, nl + 1, f"damaged header line {_show(raw)}"))
+        return
+    if key is None:
+        if damaged:
+            h.damaged.append((p, nl + 1, f"damaged header line start {_show(raw)}; read as 'H {name}:'"))
+        h.values[name] = value
+        h.lines[name] = (p, nl + 1)
+        return
+    m = _FIELD.match(key)
+    frame, what = m.group(1), m.group(2)
+    if what == "name":
+        items = [re.sub(r"^gyroData", "gyroADC", x) for x in value.split(",")]
+        ok = all(_NAME.match(x) for x in items)
+    else:
+        items = [_to_int(x) for x in value.split(",")]
+        ok = -1 not in items and (what != "encoding" or all(e in ENCODINGS for e in items)) and (
+            what != "predictor" or all(q in PREDICTORS for q in items))
+    if not ok or (bad and key == name):
+        h.damaged.append((p, nl + 1, f"damaged field definition {_show(raw)}"))
+        return
+    if damaged:
+        h.damaged.append((p, nl + 1, f"damaged header line {_show(raw)}; read as 'H {key}:'"))
+    h.frames.setdefault(frame, {})[what] = items
+    h.lines[key] = (p, nl + 1)
+
+
+def _repair_key(line: str, h: Header) -> str | None:
+    """The one known name not yet read whose ``name:`` is one byte away from the start of ``line``, if any."""
+    found = [key for key in KNOWN_KEYS if key not in h.lines and key not in _NEVER_WRITTEN and len(line) > len(key)
+             and sum(a != b for a, b in zip(line[:len(key) + 1], key + ":")) == 1]
+    if len(found) > 1:  # a flipped case bit ("Field s name") is the likelier damage
+        found = [key for key in found if line[:len(key)].lower() == key.lower()]
+    return found[0] if len(found) == 1 else None
+
+
+def _show(raw: bytes) -> str:
+    text = raw[:40].decode("latin-1")
+    return repr("".join(ch if " " <= ch < "\x7f" else "?" for ch in text) + ("..." if len(raw) > 40 else ""))
 
 
 def _to_int(s: str) -> int:

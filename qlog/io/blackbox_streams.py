@@ -216,8 +216,12 @@ def _battery(h: Header, cols: Columns, t_us: np.ndarray, rep: ImportReport, out:
         rep.unavailable["battery"] = "vbatLatest is zero throughout (no voltage sensor)"
         return
     fields = {"voltage_v": volts}
-    if cols.has("amperageLatest") and (fam in ("betaflight", "cleanflight")) and np.any(cols.get("amperageLatest")):
-        fields["current_a"] = cols.get("amperageLatest") / 100.0
+    if cols.has("amperageLatest") and fam in ("betaflight", "cleanflight"):
+        amps = cols.get("amperageLatest")
+        if np.any(amps):
+            fields["current_a"] = amps / 100.0
+        else:
+            rep.unavailable["battery.current_a"] = "amperageLatest is zero throughout (no current sensor)"
     keep = volts > 0
     rep.skip("battery: vbatLatest zero", int(np.count_nonzero(~keep)))
     s = make_series("battery", t_us, fields, {"source": "vbatLatest" + (", amperageLatest" if len(fields) > 1
