@@ -11,8 +11,14 @@ file keeps everything before the damage). Segments come from the land-detector e
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import io
 import math
+import os
+import re
+import sys
+import tempfile
+from collections.abc import Iterator
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -20,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..errors import FormatError, MissingDataError, MissingDependencyError
+from ..errors import FormatError, Issue, MissingDataError, MissingDependencyError
 from ..flight import STREAM_TYPES, Flight, FlightMeta, Source, kind_of
 from ..report import ImportReport, StreamReport, finish_report
 from ..segments import with_segments
@@ -60,7 +66,7 @@ def read(path: Path, options: ImportOptions) -> Flight:
     data = _read_bytes(p)
     _scan_framing(data, rep)
     msgs, params, printed = _collect(p)
-    rep.notes.extend(dict.fromkeys(x.strip() for x in printed.splitlines() if x.strip() and "Skipped" not in x))
+    _chatter(printed, rep)
     if not msgs:
         raise FormatError(p, "no DataFlash messages could be decoded")
     legacy = not any("TimeUS" in cols for cols in msgs.values())
@@ -86,7 +92,10 @@ def read(path: Path, options: ImportOptions) -> Flight:
     meta = FlightMeta(t0_ns=int(t0_us) * 1000, clock=CLOCK, name=p.stem,
                       sources=(Source(str(p), sha256_of(p), NAME, __name__, IMPORTER_VERSION),),
                       params={**params.first, "changed_parameters": params.changes(t0_us), "info": info})
+    end_issue = _end_evidence(msgs, t0_us, rep)
     flight = finish_report(Flight(meta, streams), rep, nominal_hz=dfs.nominal(params, streams))
+    if end_issue is not None:
+        flight = flight.add_issues(end_issue)
     land = dfs.landed(msgs, t0_us)
     return with_segments(flight, landed=land)
 
@@ -130,6 +139,87 @@ def _scan_framing(data: bytes, rep: ImportReport) -> None:
         rep.truncated_tail_bytes = n - pos
 
 
+def _end_evidence(msgs: dict[str, dict[str, Any]], t0_us: float, rep: ImportReport) -> Issue | None:
+    """Whether the log ends where logging ended: DataFlash has no end marker or message count, so the evidence
+    is the vehicle's state at the end (ArduPilot logs the ARMED/DISARMED and land-detector events).
+
+    Sets ``rep.truncated_reason`` when the log ends armed or airborne; returns an Issue when the end is unmarked.
+    """
+    ev = msgs.get("EV", {})
+    ids = ev["Id"].astype(int) if "Id" in ev else np.zeros(0, dtype=int)
+    t = ev.get("_boot_us", np.zeros(0))
+    if rep.truncated_tail_bytes:
+        return None
+
+    def last(kinds: tuple[int, ...]) -> tuple[int, float] | None:
+        k = np.flatnonzero(np.isin(ids, kinds))
+        return (int(ids[k[-1]]), float(t[k[-1]])) if len(k) else None
+
+    def at(t_us: float) -> str:
+        return f"t = {(t_us - t0_us) * 1e-6:.2f} s" if math.isfinite(t_us) else "an unknown time"
+
+    arm = last((dfs.EV_ARMED, dfs.EV_DISARMED))
+    land = last((dfs.EV_NOT_LANDED, dfs.EV_LAND_COMPLETE))
+    if arm is not None and arm[0] == dfs.EV_DISARMED:
+        return None
+    if arm is not None or (land is not None and land[0] == dfs.EV_NOT_LANDED):
+        what = (f"armed (ARMED event at {at(arm[1])}, no DISARMED after it)" if arm is not None else
+                f"airborne (NOT_LANDED event at {at(land[1])}, no LAND_COMPLETE or DISARMED after it)")
+        rep.truncated_reason = (f"the log ends while the vehicle is {what}: the file was cut or logging stopped "
+                                f"before disarming")
+        return None
+    return Issue("unmarked_end", "the log's end is unmarked: DataFlash has no end marker and the log holds no "
+                                 "ARMED/DISARMED event, so a file cut at a message boundary cannot be detected",
+                 "file")
+
+
+_BAD_HEADER = re.compile(r"^bad header", re.MULTILINE)
+_SKIPPED = re.compile(r"Skipped (\d+) bad bytes")
+_UNKNOWN = re.compile(r"^unknown msg type", re.MULTILINE)
+
+
+def _chatter(printed: str, rep: ImportReport) -> None:
+    """What pymavlink printed while parsing, as counts and a few distinct notes."""
+    bad, unknown = len(_BAD_HEADER.findall(printed)), len(_UNKNOWN.findall(printed))
+    skipped = sum(int(n) for n in _SKIPPED.findall(printed))
+    if bad or unknown or skipped:
+        rep.notes.append(f"pymavlink resynchronised: {bad} bad message header(s), {unknown} unknown message "
+                         f"type(s), {skipped} byte(s) skipped")
+    rest = [x.strip() for x in printed.splitlines() if x.strip() and not _BAD_HEADER.match(x.strip())
+            and not _UNKNOWN.match(x.strip()) and "Skipped" not in x]
+    rep.notes.extend(list(dict.fromkeys(rest))[:5])
+
+
+@contextlib.contextmanager
+def _quiet() -> Iterator[io.StringIO]:
+    """Capture what pymavlink writes, from Python and from its C indexer, on stdout and stderr."""
+    buf = io.StringIO()
+    for f in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            f.flush()
+    try:
+        saved = (os.dup(1), os.dup(2))
+    except OSError:
+        saved = None
+    with tempfile.TemporaryFile() as tmp:
+        if saved is not None:
+            os.dup2(tmp.fileno(), 1)
+            os.dup2(tmp.fileno(), 2)
+        try:
+            with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
+                yield buf
+        finally:
+            if saved is not None:
+                with contextlib.suppress(Exception):
+                    ctypes.CDLL(None).fflush(None)
+                os.dup2(saved[0], 1)
+                os.dup2(saved[1], 2)
+                os.close(saved[0])
+                os.close(saved[1])
+                tmp.seek(0)
+                buf.write(tmp.read().decode("utf-8", "replace"))
+
+
 def _lose(rep: ImportReport, start: int, end: int, reason: str) -> None:
     if len(rep.lost_bytes) >= 100:
         last = rep.lost_bytes[-1]
@@ -165,14 +255,13 @@ def _collect(p: Path) -> tuple[dict[str, dict[str, Any]], Params, str]:
         from pymavlink import DFReader
     except ImportError as e:
         raise MissingDependencyError("reading DataFlash needs pymavlink: pip install pymavlink") from e
-    out = io.StringIO()
     rows: dict[str, list[list[Any]]] = defaultdict(list)
     fmts: dict[str, Any] = {}
     params = Params()
     last_boot_us = None
     count = 0
     try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+        with _quiet() as out:
             reader = DFReader.DFReader_binary(str(p), zero_time_base=True)
             while True:
                 m = reader.recv_msg()

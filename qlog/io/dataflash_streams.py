@@ -272,6 +272,8 @@ def _battery(msgs: Mapping[str, Mapping[str, Any]], rep: ImportReport, out: dict
         fields = {"voltage_v": v}
         if "Curr" in c and np.any(c["Curr"] != 0):
             fields["current_a"] = c["Curr"] / scale
+        elif "Curr" in c:
+            rep.unavailable["battery.current_a"] = f"{typ}.Curr is zero throughout (no current sensor)"
         _put(out, "battery", typ, t, fields, {"source": typ, "time_field": tf}, rep, keep=keep)
         return
 
