@@ -1,0 +1,55 @@
+"""Blackbox importer on a seeded mutation corpus of a written log: one-line QlogErrors or an honest report."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from mutations import corpus  # noqa: E402
+from test_blackbox import _signals, write_blackbox  # noqa: E402
+
+from qlog.errors import QlogError  # noqa: E402
+from qlog.io import ImportOptions  # noqa: E402
+from qlog.io import blackbox as bb  # noqa: E402
+
+
+def _clean(tmp: Path) -> bytes:
+    gyro, acc, motors = _signals(120)
+    p = tmp / "clean.bbl"
+    write_blackbox(p, gyro, acc, motors, logs=2)
+    return p.read_bytes()
+
+
+CLEAN = _clean(Path(__import__("tempfile").mkdtemp()))
+HEADER_BYTES = CLEAN.index(b"\nI") + 1
+
+
+@pytest.fixture(scope="module")
+def original(tmp_path_factory):
+    p = tmp_path_factory.mktemp("bb") / "clean.bbl"
+    p.write_bytes(CLEAN)
+    f = bb.read(p, ImportOptions())
+    assert f.meta.report["status"] == "complete"
+    return f
+
+
+@pytest.mark.parametrize("mutant", list(corpus(CLEAN, per_kind=8, header_bytes=HEADER_BYTES)), ids=lambda m: m.name)
+def test_blackbox_mutant(tmp_path, original, mutant):
+    p = tmp_path / "m.bbl"
+    p.write_bytes(mutant.data)
+    try:
+        f = bb.read(p, ImportOptions())
+    except QlogError as e:
+        assert str(e) and "\n" not in str(e)
+        return
+    rep = f.meta.report
+    assert rep["status"] in ("complete", "truncated", "malformed")
+    if rep["status"] == "complete" and mutant.data != CLEAN:
+        # no checksum: a damaged value can go unseen, but no record may be lost or invented unreported
+        assert {k: len(s) for k, s in f.streams.items()} == {k: len(s) for k, s in original.streams.items()}
+    if rep["status"] != "malformed":
+        assert not rep["lost_bytes"]
