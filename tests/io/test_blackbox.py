@@ -225,6 +225,8 @@ def test_multilog_flash_dump(real):
     assert all(x["reason"] for x in bad)
     assert sum("logging paused" in x["reason"] for x in bad) == 36
     assert "header only" in logs[43]["reason"]
+    # the dump ends inside log 44's header (erased flash follows): the file is cut
+    assert f.meta.report["status"] == "truncated" and f.meta.report["truncated_tail_bytes"] == 4096
     notes = " ".join(f.meta.report["notes"])
     assert "log(s) 2-3, 5-11" in notes and "logging paused" in notes
     assert f.imu.rate_hz == pytest.approx(500.0)
@@ -292,3 +294,58 @@ def test_fuzz_truncation_and_corruption(real, tmp_path, cut, flips):
     for s in f.streams.values():
         assert np.all(np.diff(s.t_s) > 0)
     assert f.meta.report["status"] in ("complete", "truncated", "malformed")
+
+
+# --- damaged headers (issue 12) -----------------------------------------------------------------------------
+
+def _damage(data: bytes, needle: bytes, k: int, xor: int = 0x20) -> bytes:
+    b = bytearray(data)
+    b[data.index(needle) + k] ^= xor
+    return bytes(b)
+
+
+@pytest.mark.parametrize("needle, k", [(b"H Field I name:", 4), (b"H Field I name:", 0), (b"H Field I name:", 14),
+                                       (b"loopIteration,", 3), (b"H Data version:", 3), (b"H Product:", 5)])
+def test_damaged_first_header_is_malformed_and_recovered(real, tmp_path, needle, k):
+    """One damaged byte in log 1's header: every row still recovered (repaired line, or log 2's definitions),
+    the damaged line reported as lost bytes."""
+    ref = load(real(TINY))
+    p = tmp_path / "damaged.bbl"
+    p.write_bytes(_damage(real(TINY).read_bytes(), needle, k))
+    f = load(p)
+    rep = f.meta.report
+    assert rep["status"] == "malformed" and rep["lost_bytes"][0]["start"] < 4000
+    assert len(f.imu) == len(ref.imu) == 12789
+    np.testing.assert_array_equal(f.imu.gyro_b_rad_s, ref.imu.gyro_b_rad_s)
+
+
+def test_unrecoverable_header_loses_the_log_data(tmp_path):
+    gyro, acc, motors = _signals(100)
+    p = tmp_path / "one.bbl"
+    write_blackbox(p, gyro, acc, motors, logs=2)
+    data = p.read_bytes()
+    bad = data.replace(b"H Field I name:loopIteration", b"H Field I name:loopIteratiXn", 1)
+    bad = bad.replace(b"H Field I name:loopIteration", b"H Field I name:loopIteratiYn", 1)  # both logs
+    p.write_bytes(bad)
+    with pytest.raises(FormatError, match="main fields start with"):
+        bb.read(p, ImportOptions())
+    p.write_bytes(data.replace(b"H Field I name:loopIteration", b"H Field I name:loopIteratiXn", 1))
+    f = bb.read(p, ImportOptions())  # log 2's header agrees on every other line: its definitions decode log 1
+    assert f.meta.report["status"] == "malformed" and len(f.imu) == 200
+    assert any("from log 2" in n for n in f.meta.report["notes"])
+
+
+def test_cut_at_a_frame_boundary_is_truncated(tmp_path):
+    gyro, acc, motors = _signals(100)
+    p = tmp_path / "cut.bbl"
+    write_blackbox(p, gyro, acc, motors)
+    data = p.read_bytes()
+    p.write_bytes(data[:data.rindex(b"E\xff")])  # the end-of-log event cut off
+    rep = bb.read(p, ImportOptions()).meta.report
+    assert rep["status"] == "truncated" and "no end-of-log marker" in rep["truncated_reason"]
+
+
+def test_zero_current_is_unavailable(real):
+    f = load(real(BF428))
+    assert f.battery.current_a is None
+    assert "amperageLatest is zero throughout" in f.meta.report["unavailable"]["battery.current_a"]

@@ -123,3 +123,32 @@ def test_fuzz_truncation_and_corruption(real, tmp_path, cut, flips):
     assert isinstance(f, Flight)
     for s in f.streams.values():
         assert np.all(np.diff(s.t_s) > 0)
+
+
+def _boundaries(data: bytes) -> list[int]:
+    lengths, pos, out = {0x80: 89}, 0, []
+    while pos + 3 <= len(data):
+        typ = data[pos + 2]
+        if typ == 0x80:
+            lengths[data[pos + 3]] = data[pos + 4]
+        pos += lengths[typ]
+        out.append(pos)
+    return out
+
+
+def test_cut_at_a_message_boundary_while_flying_is_truncated(real, tmp_path):
+    data = real(INDOOR).read_bytes()
+    ref = load(real(INDOOR))
+    assert ref.meta.report["status"] == "complete"  # ends with the DISARMED event
+    cut = next(b for b in _boundaries(data) if b >= 0.93 * len(data))
+    p = tmp_path / "cut.bin"
+    p.write_bytes(data[:cut])
+    f = load(p)
+    rep = f.meta.report
+    assert len(f.imu) < len(ref.imu) and rep["truncated_tail_bytes"] == 0
+    assert rep["status"] == "truncated" and "ends while the vehicle is armed" in rep["truncated_reason"]
+
+
+def test_legacy_log_ends_armed(real):
+    rep = load(real(LEGACY)).meta.report
+    assert rep["status"] == "truncated" and "ARMED event at t = 30.90 s" in rep["truncated_reason"]
