@@ -184,8 +184,8 @@ def _merged(h: bh.Header, g: bh.Header, g_index: int) -> bh.Header:
             if key not in h.lines:
                 continue
             if g.frames.get(t, {}).get(w, v) != v:
-                damaged.append((*h.lines[key], f"field definition '{key}' differs from log {g_index}'s "
-                                               f"and makes the header unusable"))
+                why = f"field definition '{key}' differs from log {g_index}'s and makes the header unusable"
+                damaged.append((*h.lines[key], why))
             else:
                 frames.setdefault(t, {})[w] = list(v)
     return bh.Header(h.start, h.data_start, h.end, values={**g.values, **h.values}, frames=frames,

@@ -18,8 +18,8 @@ import os
 import re
 import sys
 import tempfile
-from collections.abc import Iterator
 from collections import defaultdict
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 

@@ -9,12 +9,12 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from mutations import corpus  # noqa: E402
-from test_blackbox import _signals, write_blackbox  # noqa: E402
+from mutations import corpus
+from test_blackbox import _signals, write_blackbox
 
-from qlog.errors import QlogError  # noqa: E402
-from qlog.io import ImportOptions  # noqa: E402
-from qlog.io import blackbox as bb  # noqa: E402
+from qlog.errors import QlogError
+from qlog.io import ImportOptions
+from qlog.io import blackbox as bb
 
 
 def _clean(tmp: Path) -> bytes:

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from mutations import corpus  # noqa: E402
+from mutations import corpus
 
-from qlog.errors import QlogError  # noqa: E402
-from qlog.io import ImportOptions  # noqa: E402
-from qlog.io import dataflash as df  # noqa: E402
+from qlog.errors import QlogError
+from qlog.io import ImportOptions
+from qlog.io import dataflash as df
 
 HEAD = b"\xa3\x95"
 

@@ -11,11 +11,11 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from mutations import corpus  # noqa: E402
-from test_sdlog_corruption import HEADER, OPTS, _records, boundaries, make_log, untouched  # noqa: E402
+from mutations import corpus
+from test_sdlog_corruption import HEADER, OPTS, _records, boundaries, make_log, untouched
 
-from qlog.errors import QlogError  # noqa: E402
-from qlog.io import sdlog  # noqa: E402
+from qlog.errors import QlogError
+from qlog.io import sdlog
 
 CLEAN = make_log(Path(tempfile.mkdtemp()) / "clean.bin", n=250, seed=3)
 RECS = boundaries(CLEAN)
