@@ -231,10 +231,12 @@ def _decode(data: bytes, k: int, headers: list[bh.Header], plans: list[Any], rep
     for slot, why in ((dec.CORRUPT, "corrupt frame"), (dec.DESYNC_I, "I-frame with a time/iteration jump"),
                       (dec.DESYNC_P, "P-frame with a time/iteration jump"),
                       (dec.NOREF_P, "P-frame without a valid reference frame (after damage, before the next I-frame)"),
-                      (dec.BAD_EVENT, "event frame of an unknown type")):
+                      (dec.BAD_EVENT, "event frame of an unknown type"),
+                      (dec.RETRACTED, "main frame decoded from a false first frame (damage at the log's start)")):
         rep.skip(why, int(st[slot]))
     rep.records_read += int(sum(st[k] for k in range(dec.VALID_I, dec.VALID_E + 1))
-                            + st[dec.CORRUPT] + st[dec.DESYNC_I] + st[dec.DESYNC_P] + st[dec.NOREF_P] + st[dec.BAD_EVENT])
+                            + st[dec.CORRUPT] + st[dec.DESYNC_I] + st[dec.DESYNC_P] + st[dec.NOREF_P] + st[dec.BAD_EVENT]
+                            + st[dec.RETRACTED])
     if st[dec.TRUNC_AT]:
         at = base + int(st[dec.TRUNC_AT]) - 1
         if end == len(data):

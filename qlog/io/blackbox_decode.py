@@ -44,14 +44,15 @@ PAD = 1024
 # stats slots returned by decode_log
 N_MAIN, N_SLOW, N_EVENT, N_LOST, STATUS, END_POS, END_MARKER, TRUNC_AT = range(8)
 VALID_I, VALID_P, VALID_G, VALID_H, VALID_S, VALID_E = range(8, 14)
-CORRUPT, UNKNOWN_BYTES, DESYNC_I, DESYNC_P, NOREF_P, BAD_EVENT, LOST_DROPPED = range(14, 21)
-N_STATS = 21
+CORRUPT, UNKNOWN_BYTES, DESYNC_I, DESYNC_P, NOREF_P, BAD_EVENT, LOST_DROPPED, RETRACTED = range(14, 22)
+N_STATS = 22
 
-LOST_CORRUPT, LOST_GARBAGE, LOST_JUMP, LOST_EVENT = 1, 2, 3, 4
+LOST_CORRUPT, LOST_GARBAGE, LOST_JUMP, LOST_EVENT, LOST_FALSE_START = 1, 2, 3, 4, 5
 LOST_REASONS = {LOST_CORRUPT: "corrupt frame (the next byte does not start a frame, or the frame is too long)",
                 LOST_GARBAGE: "bytes that do not start a known frame",
                 LOST_JUMP: "main frame rejected: time or loop iteration jumped",
-                LOST_EVENT: "event frame of an unknown type"}
+                LOST_EVENT: "event frame of an unknown type",
+                LOST_FALSE_START: "frames decoded from a false first frame (damage at the log's start), retracted"}
 
 MAX_TIME_JUMP = 10 * 1000000
 MAX_ITER_JUMP = 500 * 10
@@ -128,6 +129,16 @@ def decode_log(buf, end, enc, pred, sgn, nfields, cfg, main, slow, slow_at, even
     lost_start = -1
     lost_reason = 0
     end_pos = end
+    # The first main frame of a log has nothing to be checked against: after damage at the log's start it can
+    # be one decoded from misaligned bytes, and every true frame would then look like a jump. It stays
+    # unconfirmed until an I-frame agrees with it; two rejected I-frames that agree with each other instead
+    # show it was false, and the frames accepted since it are retracted.
+    confirmed = False
+    anchor_pos = -1
+    anchor_i = 0
+    anchor_p = 0
+    cand_iter = -1
+    cand_time = -1
     pos = 0
     while pos < end:
         c = buf[pos]
@@ -226,6 +237,8 @@ def decode_log(buf, end, enc, pred, sgn, nfields, cfg, main, slow, slow_at, even
             continue
         # main frame: unwrap the 32-bit time, validate against the last accepted main frame
         t = cur[1] & U32
+        t_raw = t
+        it_raw = cur[0] & U32
         if last_time >= 0 and t < (last_time & U32) and ((t - (last_time & U32)) & U32) < MAX_TIME_JUMP:
             rollover += 0x100000000
         t += rollover
@@ -233,14 +246,41 @@ def decode_log(buf, end, enc, pred, sgn, nfields, cfg, main, slow, slow_at, even
         it = cur[0] & U32
         ok = (last_iter < 0 or (last_iter <= it < last_iter + MAX_ITER_JUMP
                                 and last_time <= t < last_time + MAX_TIME_JUMP))
+        if ft == 0 and not ok and not confirmed and n_main > 0 and cand_iter >= 0 and (
+                cand_iter < it_raw < cand_iter + MAX_ITER_JUMP and cand_time <= t_raw < cand_time + MAX_TIME_JUMP):
+            stats[RETRACTED] += n_main
+            stats[VALID_I] -= anchor_i
+            stats[VALID_P] -= anchor_p
+            for k in range(n_slow):
+                slow_at[k] = 0
+            for k in range(n_ev):
+                events[k, 1] = 0
+            n_main = 0
+            if n_lost < lost.shape[0]:
+                lost[n_lost, 0] = anchor_pos
+                lost[n_lost, 1] = start
+                lost[n_lost, 2] = LOST_FALSE_START
+                n_lost += 1
+            lost_start = -1
+            rollover = 0
+            t = t_raw
+            cur[1] = t
+            it = it_raw
+            ok = True
+            confirmed = True
         if ft == 0:
             if not ok:
                 valid = False
                 stats[DESYNC_I] += 1
+                if not confirmed:
+                    cand_iter = it_raw
+                    cand_time = t_raw
                 if lost_start < 0:
                     lost_start = start
                     lost_reason = LOST_JUMP
                 continue
+            if last_iter >= 0:
+                confirmed = True
             valid = True
         else:
             if not valid:
@@ -257,6 +297,12 @@ def decode_log(buf, end, enc, pred, sgn, nfields, cfg, main, slow, slow_at, even
             stats[STATUS] = 1
             break
         stats[VALID_I + ft] += 1
+        if anchor_pos < 0:
+            anchor_pos = start
+        if ft == 0:
+            anchor_i += 1
+        else:
+            anchor_p += 1
         last_iter = it
         last_time = t
         for k in range(nfields[0]):

@@ -349,3 +349,17 @@ def test_zero_current_is_unavailable(real):
     f = load(real(BF428))
     assert f.battery.current_a is None
     assert "amperageLatest is zero throughout" in f.meta.report["unavailable"]["battery.current_a"]
+
+
+def test_false_first_frame_is_retracted(real, tmp_path):
+    """A byte of the first I-frame's time damaged: that frame has nothing to be checked against, and must not
+    become the reference that rejects every true frame after it (1128 of 1136 rows were lost this way)."""
+    data = bytearray(real(TINY).read_bytes())
+    first = data.index(b"\nI", 0, 5000) + 1
+    data[first + 5] ^= 0x20
+    p = tmp_path / "false_start.bbl"
+    p.write_bytes(bytes(data))
+    f = load(p)
+    rep = f.meta.report
+    assert rep["status"] == "malformed" and len(f.imu) >= 12789 - 16
+    assert any("false first frame" in x["reason"] for x in rep["lost_bytes"])
