@@ -74,6 +74,7 @@ def read(path: Path, options: ImportOptions) -> Flight:
                        else "TimeUS (µs since boot)")
     rep.layout = "DataFlash, " + ("legacy TimeMS messages" if legacy else "TimeUS messages with FMTU units")
     rep.records_read = int(msgs.pop("_count", {}).get("n", 0))
+    _drop_time_spikes(msgs, rep)
     series = dfs.series(msgs, params, rep)
     if not series:
         raise MissingDataError(f"{p}: no IMU, motor, EKF, attitude, throttle or battery message found; logged: "
@@ -137,6 +138,38 @@ def _scan_framing(data: bytes, rep: ImportReport) -> None:
         pos = stop
     if pos < n:
         rep.truncated_tail_bytes = n - pos
+
+
+MAX_BOOT_US = 30 * 86400 * 1e6
+"""A boot-clock stamp beyond 30 days is taken as damage (a message header matched inside damaged bytes)."""
+SPIKE_US = 1e6
+
+
+def _drop_time_spikes(msgs: dict[str, dict[str, Any]], rep: ImportReport) -> None:
+    """Drop messages whose stamp breaks the boot clock's order by more than SPIKE_US against both neighbours
+    of their type (or is beyond MAX_BOOT_US): pymavlink resynchronises on any a3 95 pair, so inside damaged
+    bytes it can decode a message of garbage."""
+    for name, cols in msgs.items():
+        t = cols.get("TimeUS") if "TimeUS" in cols else (cols.get("TimeMS") * 1000.0 if "TimeMS" in cols and
+                                                        name not in ("GPS", "GPS2") else None)
+        if t is None or len(t) < 2:
+            continue
+        prev = np.concatenate([[-np.inf], t[:-1]])
+        nxt = np.concatenate([t[1:], [np.inf]])
+        bad = ((t - nxt > SPIKE_US) & (t >= prev)) | ((prev - t > SPIKE_US) & (t <= nxt))
+        bad |= ~np.isfinite(t) | (t < 0) | (t > MAX_BOOT_US)
+        if not bad.any():
+            continue
+        for at in cols["_start"][bad][:20]:
+            _lose(rep, int(at), int(at) + cols["_length"], f"{name} message with a stamp out of the boot "
+                                                            f"clock's order (damaged)")
+        keep = ~bad
+        for k, v in cols.items():
+            if isinstance(v, np.ndarray):
+                cols[k] = v[keep]
+            elif isinstance(v, list):
+                cols[k] = [x for x, ok in zip(v, keep) if ok]
+        rep.skip(f"{name}: stamp out of the boot clock's order (damaged message)", int(bad.sum()))
 
 
 def _end_evidence(msgs: dict[str, dict[str, Any]], t0_us: float, rep: ImportReport) -> Issue | None:
@@ -284,6 +317,7 @@ def _collect(p: Path) -> tuple[dict[str, dict[str, Any]], Params, str]:
                 fmts.setdefault(name, m.fmt)
                 el = list(m._elements)
                 el.append(last_boot_us)
+                el.append(getattr(reader, "offset", 0) - m.fmt.len)
                 rows[name].append(el)
     except Exception as e:  # pymavlink raises many kinds on corrupt FMT definitions; this is the adapter boundary
         if not rows:
@@ -308,5 +342,7 @@ def _columns(fmt: Any, rows: list[list[Any]]) -> dict[str, Any]:
         else:
             a = np.asarray(vals, dtype=np.float64)
             cols[c] = a * mul if mul is not None else a
-    cols["_boot_us"] = np.array([np.nan if r[-1] is None else r[-1] for r in rows], dtype=np.float64)
+    cols["_boot_us"] = np.array([np.nan if r[-2] is None else r[-2] for r in rows], dtype=np.float64)
+    cols["_start"] = np.array([r[-1] for r in rows], dtype=np.int64)
+    cols["_length"] = int(fmt.len)
     return cols

@@ -94,3 +94,17 @@ def test_dataflash_mutant(tmp_path, original, mutant, capfd):
         assert {k: len(s) for k, s in f.streams.items()} == {k: len(s) for k, s in original.streams.items()}
     if rep["status"] != "malformed":
         assert not rep["lost_bytes"]
+
+
+def test_damaged_stamp_is_dropped_and_reported(tmp_path, original):
+    raw = bytearray(CLEAN)
+    imu = [i for i in range(len(raw) - 2) if raw[i:i + 3] == HEAD + b"\x81"]
+    at = imu[100] + 3 + 5  # byte 5 of message 100's TimeUS: +1.1e12 us
+    raw[at] ^= 0x01
+    p = tmp_path / "stamp.bin"
+    p.write_bytes(bytes(raw))
+    f = df.read(p, ImportOptions())
+    rep = f.meta.report
+    assert rep["status"] == "malformed" and len(f.imu) == 199
+    assert f.imu.duration_s == pytest.approx(original.imu.duration_s)
+    assert [(x["start"], x["end"]) for x in rep["lost_bytes"]] == [(imu[100], imu[100] + 35)]
