@@ -154,10 +154,17 @@ def _drop_time_spikes(msgs: dict[str, dict[str, Any]], rep: ImportReport) -> Non
                                                         name not in ("GPS", "GPS2") else None)
         if t is None or len(t) < 2:
             continue
-        prev = np.concatenate([[-np.inf], t[:-1]])
-        nxt = np.concatenate([t[1:], [np.inf]])
-        bad = ((t - nxt > SPIKE_US) & (t >= prev)) | ((prev - t > SPIKE_US) & (t <= nxt))
-        bad |= ~np.isfinite(t) | (t < 0) | (t > MAX_BOOT_US)
+        bad = ~np.isfinite(t) | (t < 0) | (t > MAX_BOOT_US)
+        for _ in range(100):  # the worst spike first: its neighbours break the order only against it
+            idx = np.flatnonzero(~bad)
+            u = t[idx]
+            prev = np.concatenate([[-np.inf], u[:-1]])
+            nxt = np.concatenate([u[1:], [np.inf]])
+            worst = np.maximum(np.minimum(u - prev, u - nxt), np.minimum(prev - u, nxt - u))
+            j = int(np.argmax(worst)) if len(u) > 1 else 0
+            if len(u) < 2 or worst[j] <= SPIKE_US:
+                break
+            bad[idx[j]] = True
         if not bad.any():
             continue
         for at in cols["_start"][bad][:20]:
