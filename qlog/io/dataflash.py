@@ -31,6 +31,7 @@ from ..flight import STREAM_TYPES, Flight, FlightMeta, Source, kind_of
 from ..report import ImportReport, StreamReport, finish_report
 from ..segments import with_segments
 from . import ImportOptions, sha256_of
+from . import dataflash_repair as dfr
 from . import dataflash_streams as dfs
 
 NAME = "dataflash"
@@ -64,8 +65,12 @@ def read(path: Path, options: ImportOptions) -> Flight:
     p = Path(path)
     rep = ImportReport(format=NAME)
     data = _read_bytes(p)
-    _scan_framing(data, rep)
-    msgs, params, printed = _collect(p)
+    found: list[tuple[int, int]] = []
+    _scan_framing(data, rep, found)
+    try:
+        msgs, params, printed = _collect(p)
+    except FormatError as e:
+        msgs, params, printed = _reread(p, data, found, e, rep)
     _chatter(printed, rep)
     if not msgs:
         raise FormatError(p, "no DataFlash messages could be decoded")
@@ -74,7 +79,7 @@ def read(path: Path, options: ImportOptions) -> Flight:
                        else "TimeUS (µs since boot)")
     rep.layout = "DataFlash, " + ("legacy TimeMS messages" if legacy else "TimeUS messages with FMTU units")
     rep.records_read = int(msgs.pop("_count", {}).get("n", 0))
-    _drop_time_spikes(msgs, rep)
+    dfr.drop_time_spikes(msgs, rep, _lose)
     series = dfs.series(msgs, params, rep)
     if not series:
         raise MissingDataError(f"{p}: no IMU, motor, EKF, attitude, throttle or battery message found; logged: "
@@ -111,8 +116,31 @@ def _read_bytes(p: Path) -> bytes:
     return data
 
 
-def _scan_framing(data: bytes, rep: ImportReport) -> None:
-    """Walk the messages (lengths from the FMT messages) to find skipped bytes and a truncated last message."""
+def _reread(p: Path, data: bytes, found: list[tuple[int, int]], error: FormatError,
+            rep: ImportReport) -> tuple[dict[str, dict[str, Any]], Params, str]:
+    """Read a copy of the accepted messages without unusable definitions, after pymavlink failed on the file."""
+    clean, new_at, old_at, dropped = dfr.sanitized(data, found)
+    if clean == data or not clean:
+        raise error
+    with tempfile.TemporaryDirectory() as d:
+        q = Path(d) / p.name
+        q.write_bytes(clean)
+        try:
+            msgs, params, printed = _collect(q)
+        except FormatError:
+            raise error from None
+    for cols in msgs.values():
+        if "_start" in cols:
+            k = np.clip(np.searchsorted(new_at, cols["_start"], side="right") - 1, 0, max(len(new_at) - 1, 0))
+            cols["_start"] = old_at[k] + (cols["_start"] - new_at[k])
+    rep.notes.append(f"pymavlink failed on the file ({str(error).split('; ', 1)[-1]}); re-read without the "
+                     f"damaged bytes and {dropped} unusable format definition(s)")
+    return msgs, params, printed
+
+
+def _scan_framing(data: bytes, rep: ImportReport, found: list[tuple[int, int]] | None = None) -> None:
+    """Walk the messages (lengths from the FMT messages) to find skipped bytes and a truncated last message;
+    ``found`` receives (start, size) of every accepted message."""
     lengths = {FMT_TYPE: FMT_LEN}
     n = len(data)
     pos = 0
@@ -125,6 +153,8 @@ def _scan_framing(data: bytes, rep: ImportReport) -> None:
                 return
             if typ == FMT_TYPE and data[pos + 4] >= 3:
                 lengths[data[pos + 3]] = data[pos + 4]
+            if found is not None:
+                found.append((pos, size))
             pos += size
             continue
         nxt = data.find(HEAD, pos + 1)
@@ -138,45 +168,6 @@ def _scan_framing(data: bytes, rep: ImportReport) -> None:
         pos = stop
     if pos < n:
         rep.truncated_tail_bytes = n - pos
-
-
-MAX_BOOT_US = 30 * 86400 * 1e6
-"""A boot-clock stamp beyond 30 days is taken as damage (a message header matched inside damaged bytes)."""
-SPIKE_US = 1e6
-
-
-def _drop_time_spikes(msgs: dict[str, dict[str, Any]], rep: ImportReport) -> None:
-    """Drop messages whose stamp breaks the boot clock's order by more than SPIKE_US against both neighbours
-    of their type (or is beyond MAX_BOOT_US): pymavlink resynchronises on any a3 95 pair, so inside damaged
-    bytes it can decode a message of garbage."""
-    for name, cols in msgs.items():
-        t = cols.get("TimeUS") if "TimeUS" in cols else (cols.get("TimeMS") * 1000.0 if "TimeMS" in cols and
-                                                        name not in ("GPS", "GPS2") else None)
-        if t is None or len(t) < 2:
-            continue
-        bad = ~np.isfinite(t) | (t < 0) | (t > MAX_BOOT_US)
-        for _ in range(100):  # the worst spike first: its neighbours break the order only against it
-            idx = np.flatnonzero(~bad)
-            u = t[idx]
-            prev = np.concatenate([[-np.inf], u[:-1]])
-            nxt = np.concatenate([u[1:], [np.inf]])
-            worst = np.maximum(np.minimum(u - prev, u - nxt), np.minimum(prev - u, nxt - u))
-            j = int(np.argmax(worst)) if len(u) > 1 else 0
-            if len(u) < 2 or worst[j] <= SPIKE_US:
-                break
-            bad[idx[j]] = True
-        if not bad.any():
-            continue
-        for at in cols["_start"][bad][:20]:
-            _lose(rep, int(at), int(at) + cols["_length"], f"{name} message with a stamp out of the boot "
-                                                            f"clock's order (damaged)")
-        keep = ~bad
-        for k, v in cols.items():
-            if isinstance(v, np.ndarray):
-                cols[k] = v[keep]
-            elif isinstance(v, list):
-                cols[k] = [x for x, ok in zip(v, keep) if ok]
-        rep.skip(f"{name}: stamp out of the boot clock's order (damaged message)", int(bad.sum()))
 
 
 def _end_evidence(msgs: dict[str, dict[str, Any]], t0_us: float, rep: ImportReport) -> Issue | None:

@@ -152,3 +152,16 @@ def test_cut_at_a_message_boundary_while_flying_is_truncated(real, tmp_path):
 def test_legacy_log_ends_armed(real):
     rep = load(real(LEGACY)).meta.report
     assert rep["status"] == "truncated" and "ARMED event at t = 30.90 s" in rep["truncated_reason"]
+
+
+def test_damaged_unit_definition_does_not_lose_the_file(real, tmp_path):
+    """Zeroed bytes that cut an FMTU short made pymavlink's indexer fail on the whole file (IndexError):
+    the file is re-read without the damaged bytes and the unusable definitions."""
+    raw = bytearray(real(TRUNC).read_bytes())
+    raw[68271:70388] = bytes(70388 - 68271)
+    p = tmp_path / "fmtu.bin"
+    p.write_bytes(bytes(raw))
+    f = load(p)
+    rep = f.meta.report
+    assert rep["status"] == "malformed" and any("re-read without the damaged bytes" in n for n in rep["notes"])
+    assert len(f.imu) >= 8 and "imu_raw" in f.streams
