@@ -15,7 +15,6 @@ command_norm, eRPM as rpm), ``thrust`` (mixer throttle), ``battery`` (vbatLatest
 
 from __future__ import annotations
 
-import copy
 import math
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -31,6 +30,7 @@ from ..report import ImportReport, StreamReport, finish_report
 from . import ImportOptions, sha256_of
 from . import blackbox_decode as dec
 from . import blackbox_header as bh
+from . import blackbox_repair as br
 from .blackbox_streams import Columns, debug_mode_name, series
 from .px4 import Series
 
@@ -92,10 +92,10 @@ def read(path: Path, options: ImportOptions) -> Flight:
                                                 "(32-bit, unwrapped), one clock per log")
     rep.layout = f"{len(spans)} log(s)"
     wanted = _wanted(options, len(spans))
-    if spans[0][0] and not _padding(data[:spans[0][0]]):
+    if spans[0][0] and not br.padding(data[:spans[0][0]]):
         rep.lose(0, spans[0][0], "bytes before the first log header (not a blackbox log, or a damaged log start)")
     headers = [bh.parse_header(data, s, e) for s, e in spans]
-    plans = [_plan(h) for h in headers]
+    plans = [br.plan_of(h) for h in headers]
     logs = [_decode(data, i, headers, plans, rep) for i in range(len(spans)) if wanted is None or i + 1 == wanted]
     good = [lg for lg in logs if lg.ok]
     if wanted is not None and not good:
@@ -145,73 +145,14 @@ def _wanted(options: ImportOptions, n: int) -> int | None:
     return k
 
 
-def _plan(h: bh.Header) -> tuple[np.ndarray, ...] | str:
-    try:
-        return bh.plan(copy.deepcopy(h))
-    except bh.HeaderError as e:
-        return str(e)
-
-
-def _padding(b: bytes) -> bool:
-    return not b.strip(b"\x00\xff")
-
-
-def _donor(k: int, headers: list[bh.Header], plans: list[Any]) -> int | None:
-    """Index of an intact log whose header agrees with log k's on every field definition log k parsed and on
-    all but a few other lines (the start time and battery reference differ between arming)."""
-    h = headers[k]
-    best, best_agree = None, -1
-    for j, g in enumerate(headers):
-        if j == k or g.damaged or isinstance(plans[j], str):
-            continue
-        differ = sum(g.frames.get(t, {}).get(w) != v for t, d in h.frames.items() for w, v in d.items()
-                     if f"Field {t} {w}" in h.lines)
-        if differ > (1 if isinstance(plans[k], str) else 0):
-            continue  # one differing definition is taken as the damage only when it makes the header unusable
-        agree = sum(g.values.get(key) == v for key, v in h.values.items())
-        if len(h.values) - agree <= max(3, len(h.values) // 20) and agree > best_agree:
-            best, best_agree = j, agree
-    return best
-
-
-def _merged(h: bh.Header, g: bh.Header, g_index: int) -> bh.Header:
-    """h's own lines, completed by g's for the lines h lacks."""
-    frames = copy.deepcopy(g.frames)
-    damaged = list(h.damaged)
-    for t, d in h.frames.items():
-        for w, v in d.items():
-            key = f"Field {t} {w}"
-            if key not in h.lines:
-                continue
-            if g.frames.get(t, {}).get(w, v) != v:
-                why = f"field definition '{key}' differs from log {g_index}'s and makes the header unusable"
-                damaged.append((*h.lines[key], why))
-            else:
-                frames.setdefault(t, {})[w] = list(v)
-    return bh.Header(h.start, h.data_start, h.end, values={**g.values, **h.values}, frames=frames,
-                     lines=dict(h.lines), damaged=damaged)
-
-
 def _decode(data: bytes, k: int, headers: list[bh.Header], plans: list[Any], rep: ImportReport) -> Log:
-    h, plan = headers[k], plans[k]
+    h, plan = br.recover(k, headers, plans, rep.notes)
     index, end = k + 1, headers[k].end
-    if h.damaged or isinstance(plan, str):
-        j = _donor(k, headers, plans)
-        if j is not None:
-            m = _merged(h, headers[j], j + 1)
-            mp = _plan(m)
-            if not isinstance(mp, str):
-                missing = sorted(set(headers[j].lines) - set(h.lines))
-                rep.notes.append(f"log {index}: header damaged; " + (f"line(s) {', '.join(missing[:6])}"
-                                 + (" ..." if len(missing) > 6 else "") + " taken" if missing else
-                                 "decoded with the definitions") + f" from log {j + 1}, whose header agrees "
-                                 f"on the other lines")
-                h, plan = m, mp
     for s0, e0, why in h.damaged:
         rep.lose(s0, e0, f"log {index}: {why}")
     lg = Log(index, h)
     if h.data_start >= end:
-        last = end == len(data) or _padding(data[h.data_start:])
+        last = end == len(data) or br.padding(data[h.data_start:])
         lg.reason = "header only, no data frames" + (" (the file ends inside the header)" if last else "")
         if last:
             rep.truncated_tail_bytes = max(rep.truncated_tail_bytes, len(data) - h.start)
@@ -251,7 +192,7 @@ def _decode(data: bytes, k: int, headers: list[bh.Header], plans: list[Any], rep
             rep.notes.append(f"log {index}: no end-of-log marker before the next log (logging stopped by a "
                              f"reset or power loss)")
     tail = end - (base + int(st[dec.END_POS]))
-    if st[dec.END_MARKER] and tail > 0 and not _padding(data[end - tail:end]):
+    if st[dec.END_MARKER] and tail > 0 and not br.padding(data[end - tail:end]):
         rep.lose(end - tail, end, f"bytes after log {index}'s end-of-log marker that are not a log "
                                   f"(a damaged log start, or foreign data)")
     n = len(r["main"])
