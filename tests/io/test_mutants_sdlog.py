@@ -43,17 +43,17 @@ def _rows_by_offset(f) -> dict[int, tuple]:
     return out
 
 
-def _only_reported_gaps(f, original) -> None:
-    """A complete import of damaged bytes may miss records only inside a gap it reports: the format has no
-    record counter, so whole records cut out (a deletion of a multiple of the record period) leave a valid
-    log whose only trace is the jump of the stamps."""
+def _only_reported_gaps(f, original, cut: bool) -> None:
+    """A complete import of damaged bytes may miss records only inside a gap it reports, or after the end of a
+    file cut at a record boundary: the format has no record counter and no end marker, so whole records cut
+    out leave a valid log whose only trace is the jump of the stamps (or nothing, at the end)."""
     for name, s0 in original.streams.items():
         t_new = f.streams[name].t_s + f.meta.t0_ns * 1e-9
         t_old = s0.t_s + original.meta.t0_ns * 1e-9
         missing = sorted(set(t_old.round(6)) - set(t_new.round(6)))
         gaps = [(g["t_s"] + f.meta.t0_ns * 1e-9, g["length_s"]) for g in f.meta.report["streams"][name]["gaps"]]
         for t in missing:
-            assert any(a < t < a + L for a, L in gaps), (name, t)
+            assert any(a < t < a + L for a, L in gaps) or (cut and t > t_new[-1]), (name, t)
 
 
 @pytest.mark.parametrize("mutant", list(corpus(CLEAN, per_kind=8, header_bytes=HEADER * 30)), ids=lambda m: m.name)
@@ -70,7 +70,7 @@ def test_sdlog_mutant(tmp_path, original, mutant):
     rep = f.meta.report
     assert rep["status"] in ("complete", "truncated", "malformed")
     if rep["status"] == "complete" and mutant.data != CLEAN:
-        _only_reported_gaps(f, original)
+        _only_reported_gaps(f, original, mutant.kind in ("truncate", "header_only"))
     if rep["status"] != "malformed":
         assert not rep["lost_bytes"]
     if start >= RECS[min(HEADER, len(RECS) - 1)][0]:
