@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -17,14 +18,16 @@ from qlog.io import ImportOptions
 from qlog.io import blackbox as bb
 
 
-def _clean(tmp: Path) -> bytes:
+def _clean() -> bytes:
+    """Two logs of 120 frames (about 5 KB): the corpus is built at collection time, for the test ids."""
     gyro, acc, motors = _signals(120)
-    p = tmp / "clean.bbl"
-    write_blackbox(p, gyro, acc, motors, logs=2)
-    return p.read_bytes()
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "clean.bbl"
+        write_blackbox(p, gyro, acc, motors, logs=2)
+        return p.read_bytes()
 
 
-CLEAN = _clean(Path(__import__("tempfile").mkdtemp()))
+CLEAN = _clean()
 HEADER_BYTES = CLEAN.index(b"\nI") + 1
 
 

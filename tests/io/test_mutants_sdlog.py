@@ -17,7 +17,13 @@ from test_sdlog_corruption import HEADER, OPTS, _records, boundaries, make_log, 
 from qlog.errors import QlogError
 from qlog.io import sdlog
 
-CLEAN = make_log(Path(tempfile.mkdtemp()) / "clean.bin", n=250, seed=3)
+
+def _clean() -> bytes:
+    with tempfile.TemporaryDirectory() as d:
+        return make_log(Path(d) / "clean.bin", n=250, seed=3)
+
+
+CLEAN = _clean()
 RECS = boundaries(CLEAN)
 
 
