@@ -30,6 +30,7 @@ from ..report import ImportReport, StreamReport, finish_report
 from . import ImportOptions, sha256_of
 from . import blackbox_decode as dec
 from . import blackbox_header as bh
+from . import blackbox_repair as br
 from .blackbox_streams import Columns, debug_mode_name, series
 from .px4 import Series
 
@@ -91,8 +92,11 @@ def read(path: Path, options: ImportOptions) -> Flight:
                                                 "(32-bit, unwrapped), one clock per log")
     rep.layout = f"{len(spans)} log(s)"
     wanted = _wanted(options, len(spans))
-    logs = [_decode(data, i + 1, s, e, rep) for i, (s, e) in enumerate(spans)
-            if wanted is None or i + 1 == wanted]
+    if spans[0][0] and not br.padding(data[:spans[0][0]]):
+        rep.lose(0, spans[0][0], "bytes before the first log header (not a blackbox log, or a damaged log start)")
+    headers = [bh.parse_header(data, s, e) for s, e in spans]
+    plans = [br.plan_of(h) for h in headers]
+    logs = [_decode(data, i, headers, plans, rep) for i in range(len(spans)) if wanted is None or i + 1 == wanted]
     good = [lg for lg in logs if lg.ok]
     if wanted is not None and not good:
         raise QlogError(f"{p}: log {wanted} holds no usable data: {logs[0].reason}")
@@ -141,17 +145,21 @@ def _wanted(options: ImportOptions, n: int) -> int | None:
     return k
 
 
-def _decode(data: bytes, index: int, start: int, end: int, rep: ImportReport) -> Log:
-    h = bh.parse_header(data, start, end)
+def _decode(data: bytes, k: int, headers: list[bh.Header], plans: list[Any], rep: ImportReport) -> Log:
+    h, plan = br.recover(k, headers, plans, rep.notes)
+    index, end = k + 1, headers[k].end
+    for s0, e0, why in h.damaged:
+        rep.lose(s0, e0, f"log {index}: {why}")
     lg = Log(index, h)
     if h.data_start >= end:
-        lg.reason = "header only, no data frames" + (" (the file ends inside the header)" if end == len(data)
-                                                      else "")
+        last = end == len(data) or br.padding(data[h.data_start:])
+        lg.reason = "header only, no data frames" + (" (the file ends inside the header)" if last else "")
+        if last:
+            rep.truncated_tail_bytes = max(rep.truncated_tail_bytes, len(data) - h.start)
         return lg
-    try:
-        plan = bh.plan(h)
-    except bh.HeaderError as e:
-        lg.reason = f"header unusable: {e}"
+    if isinstance(plan, str):
+        lg.reason = f"header unusable: {plan}"
+        rep.lose(h.data_start, end, f"log {index}: data not decoded: header unusable: {plan}")
         return lg
     r = dec.run(data[h.data_start:end], *plan)
     lg.result = r
@@ -164,10 +172,12 @@ def _decode(data: bytes, index: int, start: int, end: int, rep: ImportReport) ->
     for slot, why in ((dec.CORRUPT, "corrupt frame"), (dec.DESYNC_I, "I-frame with a time/iteration jump"),
                       (dec.DESYNC_P, "P-frame with a time/iteration jump"),
                       (dec.NOREF_P, "P-frame without a valid reference frame (after damage, before the next I-frame)"),
-                      (dec.BAD_EVENT, "event frame of an unknown type")):
+                      (dec.BAD_EVENT, "event frame of an unknown type"),
+                      (dec.RETRACTED, "main frame decoded from a false first frame (damage at the log's start)")):
         rep.skip(why, int(st[slot]))
     rep.records_read += int(sum(st[k] for k in range(dec.VALID_I, dec.VALID_E + 1))
-                            + st[dec.CORRUPT] + st[dec.DESYNC_I] + st[dec.DESYNC_P] + st[dec.NOREF_P] + st[dec.BAD_EVENT])
+                            + st[dec.CORRUPT] + st[dec.DESYNC_I] + st[dec.DESYNC_P] + st[dec.NOREF_P] + st[dec.BAD_EVENT]
+                            + st[dec.RETRACTED])
     if st[dec.TRUNC_AT]:
         at = base + int(st[dec.TRUNC_AT]) - 1
         if end == len(data):
@@ -175,11 +185,16 @@ def _decode(data: bytes, index: int, start: int, end: int, rep: ImportReport) ->
         else:
             rep.lose(at, end, f"log {index} ends inside a frame (logging cut off) before the next log")
     elif not st[dec.END_MARKER]:
-        rep.notes.append(f"log {index}: no end-of-log marker (logging stopped by power loss, or the file was cut "
-                         f"at a frame boundary)")
+        if end == len(data):
+            rep.truncated_reason = (f"log {index} has no end-of-log marker: the file ends at a frame boundary "
+                                    f"(cut, or logging stopped by power loss)")
+        else:
+            rep.notes.append(f"log {index}: no end-of-log marker before the next log (logging stopped by a "
+                             f"reset or power loss)")
     tail = end - (base + int(st[dec.END_POS]))
-    if st[dec.END_MARKER] and tail > 0 and any(b not in (0x00, 0xFF) for b in data[end - tail:end]):
-        rep.notes.append(f"log {index}: {tail} byte(s) after its end-of-log marker ignored")
+    if st[dec.END_MARKER] and tail > 0 and not br.padding(data[end - tail:end]):
+        rep.lose(end - tail, end, f"bytes after log {index}'s end-of-log marker that are not a log "
+                                  f"(a damaged log start, or foreign data)")
     n = len(r["main"])
     if n < MIN_FRAMES:
         lg.reason = ("no main frames" if n == 0 else "only 1 main frame") + (

@@ -11,20 +11,27 @@ file keeps everything before the damage). Segments come from the land-detector e
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import io
 import math
+import os
+import re
+import sys
+import tempfile
 from collections import defaultdict
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .. import __version__
-from ..errors import FormatError, MissingDataError, MissingDependencyError
+from ..errors import FormatError, Issue, MissingDataError, MissingDependencyError
 from ..flight import STREAM_TYPES, Flight, FlightMeta, Source, kind_of
 from ..report import ImportReport, StreamReport, finish_report
 from ..segments import with_segments
 from . import ImportOptions, sha256_of
+from . import dataflash_repair as dfr
 from . import dataflash_streams as dfs
 
 NAME = "dataflash"
@@ -58,9 +65,13 @@ def read(path: Path, options: ImportOptions) -> Flight:
     p = Path(path)
     rep = ImportReport(format=NAME)
     data = _read_bytes(p)
-    _scan_framing(data, rep)
-    msgs, params, printed = _collect(p)
-    rep.notes.extend(dict.fromkeys(x.strip() for x in printed.splitlines() if x.strip() and "Skipped" not in x))
+    found: list[tuple[int, int]] = []
+    _scan_framing(data, rep, found)
+    try:
+        msgs, params, printed = _collect(p)
+    except FormatError as e:
+        msgs, params, printed = _reread(p, data, found, e, rep)
+    _chatter(printed, rep)
     if not msgs:
         raise FormatError(p, "no DataFlash messages could be decoded")
     legacy = not any("TimeUS" in cols for cols in msgs.values())
@@ -68,6 +79,7 @@ def read(path: Path, options: ImportOptions) -> Flight:
                        else "TimeUS (µs since boot)")
     rep.layout = "DataFlash, " + ("legacy TimeMS messages" if legacy else "TimeUS messages with FMTU units")
     rep.records_read = int(msgs.pop("_count", {}).get("n", 0))
+    dfr.drop_time_spikes(msgs, rep, _lose)
     series = dfs.series(msgs, params, rep)
     if not series:
         raise MissingDataError(f"{p}: no IMU, motor, EKF, attitude, throttle or battery message found; logged: "
@@ -86,7 +98,10 @@ def read(path: Path, options: ImportOptions) -> Flight:
     meta = FlightMeta(t0_ns=int(t0_us) * 1000, clock=CLOCK, name=p.stem,
                       sources=(Source(str(p), sha256_of(p), NAME, __name__, IMPORTER_VERSION),),
                       params={**params.first, "changed_parameters": params.changes(t0_us), "info": info})
+    end_issue = _end_evidence(msgs, t0_us, rep)
     flight = finish_report(Flight(meta, streams), rep, nominal_hz=dfs.nominal(params, streams))
+    if end_issue is not None:
+        flight = flight.add_issues(end_issue)
     land = dfs.landed(msgs, t0_us)
     return with_segments(flight, landed=land)
 
@@ -101,8 +116,31 @@ def _read_bytes(p: Path) -> bytes:
     return data
 
 
-def _scan_framing(data: bytes, rep: ImportReport) -> None:
-    """Walk the messages (lengths from the FMT messages) to find skipped bytes and a truncated last message."""
+def _reread(p: Path, data: bytes, found: list[tuple[int, int]], error: FormatError,
+            rep: ImportReport) -> tuple[dict[str, dict[str, Any]], Params, str]:
+    """Read a copy of the accepted messages without unusable definitions, after pymavlink failed on the file."""
+    clean, new_at, old_at, dropped = dfr.sanitized(data, found)
+    if clean == data or not clean:
+        raise error
+    with tempfile.TemporaryDirectory() as d:
+        q = Path(d) / p.name
+        q.write_bytes(clean)
+        try:
+            msgs, params, printed = _collect(q)
+        except FormatError:
+            raise error from None
+    for cols in msgs.values():
+        if "_start" in cols:
+            k = np.clip(np.searchsorted(new_at, cols["_start"], side="right") - 1, 0, max(len(new_at) - 1, 0))
+            cols["_start"] = old_at[k] + (cols["_start"] - new_at[k])
+    rep.notes.append(f"pymavlink failed on the file ({str(error).split('; ', 1)[-1]}); re-read without the "
+                     f"damaged bytes and {dropped} unusable format definition(s)")
+    return msgs, params, printed
+
+
+def _scan_framing(data: bytes, rep: ImportReport, found: list[tuple[int, int]] | None = None) -> None:
+    """Walk the messages (lengths from the FMT messages) to find skipped bytes and a truncated last message;
+    ``found`` receives (start, size) of every accepted message."""
     lengths = {FMT_TYPE: FMT_LEN}
     n = len(data)
     pos = 0
@@ -115,6 +153,8 @@ def _scan_framing(data: bytes, rep: ImportReport) -> None:
                 return
             if typ == FMT_TYPE and data[pos + 4] >= 3:
                 lengths[data[pos + 3]] = data[pos + 4]
+            if found is not None:
+                found.append((pos, size))
             pos += size
             continue
         nxt = data.find(HEAD, pos + 1)
@@ -128,6 +168,87 @@ def _scan_framing(data: bytes, rep: ImportReport) -> None:
         pos = stop
     if pos < n:
         rep.truncated_tail_bytes = n - pos
+
+
+def _end_evidence(msgs: dict[str, dict[str, Any]], t0_us: float, rep: ImportReport) -> Issue | None:
+    """Whether the log ends where logging ended: DataFlash has no end marker or message count, so the evidence
+    is the vehicle's state at the end (ArduPilot logs the ARMED/DISARMED and land-detector events).
+
+    Sets ``rep.truncated_reason`` when the log ends armed or airborne; returns an Issue when the end is unmarked.
+    """
+    ev = msgs.get("EV", {})
+    ids = ev["Id"].astype(int) if "Id" in ev else np.zeros(0, dtype=int)
+    t = ev.get("_boot_us", np.zeros(0))
+    if rep.truncated_tail_bytes:
+        return None
+
+    def last(kinds: tuple[int, ...]) -> tuple[int, float] | None:
+        k = np.flatnonzero(np.isin(ids, kinds))
+        return (int(ids[k[-1]]), float(t[k[-1]])) if len(k) else None
+
+    def at(t_us: float) -> str:
+        return f"t = {(t_us - t0_us) * 1e-6:.2f} s" if math.isfinite(t_us) else "an unknown time"
+
+    arm = last((dfs.EV_ARMED, dfs.EV_DISARMED))
+    land = last((dfs.EV_NOT_LANDED, dfs.EV_LAND_COMPLETE))
+    if arm is not None and arm[0] == dfs.EV_DISARMED:
+        return None
+    if arm is not None or (land is not None and land[0] == dfs.EV_NOT_LANDED):
+        what = (f"armed (ARMED event at {at(arm[1])}, no DISARMED after it)" if arm is not None else
+                f"airborne (NOT_LANDED event at {at(land[1])}, no LAND_COMPLETE or DISARMED after it)")
+        rep.truncated_reason = (f"the log ends while the vehicle is {what}: the file was cut or logging stopped "
+                                f"before disarming")
+        return None
+    return Issue("unmarked_end", "the log's end is unmarked: DataFlash has no end marker and the log holds no "
+                                 "ARMED/DISARMED event, so a file cut at a message boundary cannot be detected",
+                 "file")
+
+
+_BAD_HEADER = re.compile(r"^bad header", re.MULTILINE)
+_SKIPPED = re.compile(r"Skipped (\d+) bad bytes")
+_UNKNOWN = re.compile(r"^unknown msg type", re.MULTILINE)
+
+
+def _chatter(printed: str, rep: ImportReport) -> None:
+    """What pymavlink printed while parsing, as counts and a few distinct notes."""
+    bad, unknown = len(_BAD_HEADER.findall(printed)), len(_UNKNOWN.findall(printed))
+    skipped = sum(int(n) for n in _SKIPPED.findall(printed))
+    if bad or unknown or skipped:
+        rep.notes.append(f"pymavlink resynchronised: {bad} bad message header(s), {unknown} unknown message "
+                         f"type(s), {skipped} byte(s) skipped")
+    rest = [x.strip() for x in printed.splitlines() if x.strip() and not _BAD_HEADER.match(x.strip())
+            and not _UNKNOWN.match(x.strip()) and "Skipped" not in x]
+    rep.notes.extend(list(dict.fromkeys(rest))[:5])
+
+
+@contextlib.contextmanager
+def _quiet() -> Iterator[io.StringIO]:
+    """Capture what pymavlink writes, from Python and from its C indexer, on stdout and stderr."""
+    buf = io.StringIO()
+    for f in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            f.flush()
+    try:
+        saved = (os.dup(1), os.dup(2))
+    except OSError:
+        saved = None
+    with tempfile.TemporaryFile() as tmp:
+        if saved is not None:
+            os.dup2(tmp.fileno(), 1)
+            os.dup2(tmp.fileno(), 2)
+        try:
+            with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
+                yield buf
+        finally:
+            if saved is not None:
+                with contextlib.suppress(Exception):
+                    ctypes.CDLL(None).fflush(None)
+                os.dup2(saved[0], 1)
+                os.dup2(saved[1], 2)
+                os.close(saved[0])
+                os.close(saved[1])
+                tmp.seek(0)
+                buf.write(tmp.read().decode("utf-8", "replace"))
 
 
 def _lose(rep: ImportReport, start: int, end: int, reason: str) -> None:
@@ -165,14 +286,13 @@ def _collect(p: Path) -> tuple[dict[str, dict[str, Any]], Params, str]:
         from pymavlink import DFReader
     except ImportError as e:
         raise MissingDependencyError("reading DataFlash needs pymavlink: pip install pymavlink") from e
-    out = io.StringIO()
     rows: dict[str, list[list[Any]]] = defaultdict(list)
     fmts: dict[str, Any] = {}
     params = Params()
     last_boot_us = None
     count = 0
     try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+        with _quiet() as out:
             reader = DFReader.DFReader_binary(str(p), zero_time_base=True)
             while True:
                 m = reader.recv_msg()
@@ -195,6 +315,7 @@ def _collect(p: Path) -> tuple[dict[str, dict[str, Any]], Params, str]:
                 fmts.setdefault(name, m.fmt)
                 el = list(m._elements)
                 el.append(last_boot_us)
+                el.append(getattr(reader, "offset", 0) - m.fmt.len)
                 rows[name].append(el)
     except Exception as e:  # pymavlink raises many kinds on corrupt FMT definitions; this is the adapter boundary
         if not rows:
@@ -219,5 +340,7 @@ def _columns(fmt: Any, rows: list[list[Any]]) -> dict[str, Any]:
         else:
             a = np.asarray(vals, dtype=np.float64)
             cols[c] = a * mul if mul is not None else a
-    cols["_boot_us"] = np.array([np.nan if r[-1] is None else r[-1] for r in rows], dtype=np.float64)
+    cols["_boot_us"] = np.array([np.nan if r[-2] is None else r[-2] for r in rows], dtype=np.float64)
+    cols["_start"] = np.array([r[-1] for r in rows], dtype=np.int64)
+    cols["_length"] = int(fmt.len)
     return cols
