@@ -47,6 +47,8 @@ class ImportReport:
 
     status is ``complete`` (nothing lost), ``truncated`` (only the tail of the
     file was lost) or ``malformed`` (bytes inside the file were lost).
+    ``missing_bytes`` are ranges the file declares (an index position, a stated
+    size) that lie beyond its end: the file was cut, status truncated.
     """
 
     format: str = ""
@@ -59,6 +61,7 @@ class ImportReport:
     skipped_reasons: dict[str, int] = field(default_factory=dict)
     lost_bytes: list[dict[str, Any]] = field(default_factory=list)
     truncated_tail_bytes: int = 0
+    missing_bytes: list[dict[str, Any]] = field(default_factory=list)
     conversions: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     streams: dict[str, StreamReport] = field(default_factory=dict)
@@ -74,6 +77,12 @@ class ImportReport:
         """Record the byte range [start, end) lost to corruption."""
         if end > start:
             self.lost_bytes.append({"start": int(start), "end": int(end), "reason": reason})
+
+    def miss(self, start: int, end: int | None, reason: str) -> None:
+        """Record the declared range [start, end) beyond the end of the file (end None: length unknown)."""
+        if end is None or end > start:
+            self.missing_bytes.append({"start": int(start), "end": None if end is None else int(end),
+                                       "reason": reason})
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -176,10 +185,13 @@ def finish_report(flight: Flight, rep: ImportReport, nominal_hz: dict[str, float
         issues.append(Issue("lost_bytes", f"bytes {lost['start']}..{lost['end']} lost: {lost['reason']}", "file"))
     if rep.truncated_tail_bytes:
         issues.append(Issue("truncated", f"last {rep.truncated_tail_bytes} byte(s) form an incomplete record", "file"))
+    for gone in rep.missing_bytes:
+        span = f"bytes {gone['start']}..{gone['end']}" if gone["end"] is not None else f"bytes from {gone['start']}"
+        issues.append(Issue("truncated", f"{span} declared but missing: {gone['reason']}", "file"))
     for what, why in rep.unavailable.items():
         issues.append(Issue("unavailable", f"{what} unavailable because {why}", what))
     if rep.lost_bytes:
         rep.status = "malformed"
-    elif rep.truncated_tail_bytes:
+    elif rep.status != "malformed" and (rep.truncated_tail_bytes or rep.missing_bytes):
         rep.status = "truncated"
     return flight.with_meta(report=rep.to_dict(), issues=tuple(issues))
