@@ -1,7 +1,12 @@
 """Plain MCAP files (ROS 2 CDR or ROS 1 messages, schemas embedded), read like ``mcap recover`` does.
 
-The data section is read record by record from the start (the summary is never
+The data section is read record by record from the start (the summary is not
 needed, so a file cut off by a crash reads up to its last complete record).
+What the file declares is then checked: the data end record's CRC, the footer
+and closing magic, the summary CRC, and the summary's statistics (message,
+chunk and per-channel counts) and chunk indexes against what was read; a file
+without its footer is truncated, a declaration not met is truncated (beyond
+the end of the file) or malformed.
 Records are parsed with the ``mcap`` package's record classes; the messages
 inside a chunk are located in bulk: a run of records with equal length is
 found with one vectorised check, and each topic's messages go to
@@ -35,7 +40,10 @@ NAME = "mcap"
 MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL = 1, 2, 3, 4
 _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 5, 6, 7
+_OP_CHUNK_INDEX, _OP_STATISTICS = 8, 11
 _OP_DATA_END = 0x0F
+_SUMMARY_OPS = frozenset({_OP_SCHEMA, _OP_CHANNEL, _OP_CHUNK_INDEX, 10, _OP_STATISTICS, 13, 14})
+"""Records allowed between the data end record and the footer (schema ... summary offset)."""
 _MAX_OPCODE = 0x0F
 _BATCH = 20_000
 
@@ -83,6 +91,9 @@ class _Reader:
         self.profile = ""
         self.pending: _Pending | None = None
         self.counts: dict[int, int] = {}
+        self.found: dict[int, int] = {}            # messages per channel in the data section
+        self.chunk_at: dict[int, int] = {}         # chunk record start -> end
+        self.damaged = False                       # bytes of the data section already reported lost
 
     # records -----------------------------------------------------------------------------------
 
@@ -121,6 +132,8 @@ class _Reader:
             return
         ids = [int(chan[0])] if np.all(chan == chan[0]) else np.unique(chan).tolist()
         for cid in ids:
+            n = int(chan.size) if len(ids) == 1 else int(np.count_nonzero(chan == cid))
+            self.found[cid] = self.found.get(cid, 0) + n
             ch = self.channels.get(cid)
             if ch is None:
                 self.rep.skip("message on an undeclared channel", int(np.count_nonzero(chan == cid)))
@@ -132,6 +145,7 @@ class _Reader:
 
     def loose_message(self, rec: Any) -> None:
         self.rep.records_read += 1
+        self.found[rec.channel_id] = self.found.get(rec.channel_id, 0) + 1
         ch = self.channels.get(rec.channel_id)
         if ch is None:
             self.rep.skip("message on an undeclared channel")
@@ -157,6 +171,7 @@ class _Reader:
     def chunk(self, rec: Any, start: int, end: int) -> None:
         self.settle()
         self.chunks += 1
+        self.chunk_at[start] = end
         self.compression.add(rec.compression or "none")
         self.pending = _Pending(start, end, rec)
         try:
@@ -174,10 +189,11 @@ class _Reader:
             return
         self.pending.data = data
 
-    def message_index(self, body: bytes) -> None:
+    def message_index(self, body: bytes, end: int) -> None:
         """Collect a message index record of the pending chunk: (channel, log times, offsets)."""
         if self.pending is None or len(body) < 6:
             return
+        self.pending.index_end = end
         cid, length = struct.unpack_from("<HI", body, 0)
         n = min(length, len(body) - 6) // 16
         pairs = np.frombuffer(body, "<u8", count=2 * n, offset=6).reshape(n, 2).astype(np.int64)
@@ -201,9 +217,17 @@ class _Reader:
             for op, off, length in others:
                 self._inner_record(op, pend.data[off:off + length])
             if broken is not None:
+                self.damaged = True
                 self.rep.lose(pend.start, pend.end, f"chunk {self.chunks}: record frame broken at "
                                                     f"uncompressed offset {broken} of {buf.size}; the "
                                                     f"messages after it are lost")
+            elif pend.index:
+                listed = sum(t.size for _, t, _ in pend.index)
+                if listed != msgs[0].size:
+                    self.damaged = True
+                    self.rep.lose(pend.start, pend.index_end, f"chunk {self.chunks}: its message index lists "
+                                                              f"{listed} message(s), the chunk holds "
+                                                              f"{msgs[0].size}")
         self.messages(buf, *msgs)
 
     def _inner_record(self, op: int, body: bytes) -> None:
@@ -222,6 +246,7 @@ class _Reader:
     def _lose_chunk(self, why: str) -> None:
         pend = self.pending
         rec = pend.rec
+        self.damaged = True
         self.rep.lose(pend.start, pend.end, f"chunk {self.chunks} ({rec.compression or 'uncompressed'}, "
                                             f"messages {rec.message_start_time}..{rec.message_end_time} ns): "
                                             f"{why}")
@@ -235,6 +260,7 @@ class _Pending:
     rec: Any
     data: bytes | None = None
     index: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)
+    index_end: int = 0
 
 
 def _from_index(buf: np.ndarray, index: list[tuple[int, np.ndarray, np.ndarray]],
@@ -372,7 +398,8 @@ def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humbl
     r = _Reader(p, log, rep, distro)
     r.counts = _summary_counts(p)
     size = p.stat().st_size
-    ended = False
+    data_end: tuple[int, int] | None = None       # (position, data section CRC) of the data end record
+    lost0 = len(rep.lost_bytes)
     with open(p, "rb") as f:
         if f.read(8) != MAGIC:
             raise FormatError(p, "not an MCAP file: expected magic 89 4D 43 41 50 30 0D 0A")
@@ -398,6 +425,9 @@ def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humbl
                                          f"are lost")
                     rep.truncated_tail_bytes = size - pos
                     break
+                if op == _OP_FOOTER:                     # no data end record: the summary checks start here
+                    data_end = (pos, 0)
+                    break
                 if op not in (_OP_CHUNK, _OP_MESSAGE_INDEX):
                     r.settle()
                 body = mm[pos + 9:end] if op in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_HEADER,
@@ -419,7 +449,7 @@ def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humbl
                     elif op == _OP_HEADER:
                         r.profile = Header.read(stream).profile
                     elif op == _OP_MESSAGE_INDEX:
-                        r.message_index(body)
+                        r.message_index(body, end)
                 except (ValueError, UnicodeDecodeError, struct.error, EOFError, OverflowError, MemoryError,
                         IndexError, KeyError) as e:
                     rep.lose(pos, end, f"record with opcode 0x{op:02x} unreadable ({one_line(e)})")
@@ -431,22 +461,111 @@ def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humbl
                         rep.lose(pos, end, f"record with opcode 0x{op:02x} unreadable ({type(e).__name__})")
                     else:
                         raise
-                pos = end
-                if op in (_OP_DATA_END, _OP_FOOTER):
-                    ended = True
+                if op == _OP_DATA_END:
+                    data_end = (pos, struct.unpack_from("<I", mm, pos + 9)[0] if length >= 4 else 0)
+                    pos = end
                     break
+                pos = end
+            r.settle()
+            r.flush()
+            if data_end is not None:
+                _check_declared(mm, pos, data_end, r, len(rep.lost_bytes) > lost0)
         finally:
             if mm is not None:
                 mm.close()
     r.settle()
     r.flush()
-    if not ended:
+    if data_end is None:
         rep.notes.append("no data-end/footer record: the recording was cut off; every complete message "
                          "before the cut was recovered (as `mcap recover` does)")
-        if not rep.truncated_tail_bytes and not rep.lost_bytes:
-            rep.status = "truncated"
+        rep.miss(size, None, "the data end record, summary, footer and closing magic of the MCAP file")
     comp = "/".join(sorted(r.compression)) or "none"
     return f"mcap profile {r.profile or '?'}, {r.chunks} chunk(s) ({comp}), {len(r.channels)} channel(s)"
+
+
+def _check_declared(mm: Any, pos: int, data_end: tuple[int, int], r: _Reader, damaged: bool) -> None:
+    """Check the file's end (summary, footer, magic) and what it declares against what was read.
+
+    ``pos`` is where the summary starts (just after the data end record, or the footer when there is
+    none); ``damaged``: bytes of the data section were already reported lost, so missing messages are
+    explained and only noted.
+    """
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import ChunkIndex, Footer, Statistics
+
+    rep, size = r.rep, len(mm)
+    end_at, data_crc = data_end
+    summary_at = pos
+    if data_crc and not damaged and zlib.crc32(mm[:end_at]) != data_crc:
+        rep.lose(8, end_at, "data section CRC mismatch (the data end record's CRC)")
+        damaged = True
+    stats, indexes, footer, footer_at = None, [], None, size
+    while pos < size:
+        op = mm[pos]
+        if pos + 9 > size or (op in _SUMMARY_OPS or op == _OP_FOOTER) and \
+                pos + 9 + struct.unpack_from("<Q", mm, pos + 1)[0] > size:
+            rep.truncated_tail_bytes = size - pos
+            rep.miss(size, None, "the rest of the summary, the footer and the closing magic")
+            return
+        if op != _OP_FOOTER and op not in _SUMMARY_OPS:
+            rep.lose(pos, size, f"record with opcode 0x{op:02x} after the data section; expected summary "
+                                f"records and the footer")
+            return
+        end = pos + 9 + struct.unpack_from("<Q", mm, pos + 1)[0]
+        try:
+            stream = ReadDataStream(BytesIO(mm[pos + 9:end]))
+            if op == _OP_STATISTICS:
+                stats = Statistics.read(stream)
+            elif op == _OP_CHUNK_INDEX:
+                indexes.append(ChunkIndex.read(stream))
+            elif op == _OP_FOOTER:
+                footer, footer_at = Footer.read(stream), pos
+        except Exception as e:  # noqa: BLE001 - mcap's own errors, struct/unicode errors on garbled bytes
+            rep.lose(pos, end, f"summary record with opcode 0x{op:02x} unreadable ({type(e).__name__})")
+        pos = end
+        if op == _OP_FOOTER:
+            break
+    if footer is None:
+        rep.miss(size, None, "the footer and the closing magic")
+        return
+    tail = bytes(mm[pos:size])
+    if tail != MAGIC:
+        if MAGIC.startswith(tail):
+            rep.truncated_tail_bytes = len(tail)
+            rep.miss(size, pos + len(MAGIC), "the closing magic")
+        else:
+            rep.lose(pos, size, "the closing magic expected after the footer")
+    if footer.summary_start not in (0, summary_at):
+        rep.lose(footer_at, pos, f"footer: summary_start {footer.summary_start}, the summary starts at byte "
+                                 f"{summary_at}")
+    elif footer.summary_start and footer.summary_crc and \
+            zlib.crc32(mm[summary_at:footer_at + 9 + 16]) != footer.summary_crc:
+        rep.lose(summary_at, pos, "summary CRC mismatch")
+    found = {c: n for c, n in r.found.items() if n}
+    problems = []
+    if stats is not None:
+        declared = {c: n for c, n in stats.channel_message_counts.items() if n}
+        if stats.message_count != sum(found.values()) or declared != found:
+            problems.append(f"the statistics declare {stats.message_count} message(s) "
+                            f"{_per_channel(declared)}; the data section holds {sum(found.values())} "
+                            f"{_per_channel(found)}")
+        if stats.chunk_count != r.chunks:
+            problems.append(f"the statistics declare {stats.chunk_count} chunk(s); the data section holds "
+                            f"{r.chunks}")
+    at = {ci.chunk_start_offset: ci.chunk_start_offset + ci.chunk_length for ci in indexes}
+    if indexes and at != r.chunk_at:
+        gone = sorted(set(at) - set(r.chunk_at))
+        problems.append(f"the chunk indexes list {len(at)} chunk(s), {len(r.chunk_at)} found"
+                        + (f"; none at byte(s) {', '.join(map(str, gone[:5]))}" if gone else ""))
+    for what in problems:
+        if damaged:
+            rep.notes.append(f"{what} (explained by the damage reported)")
+        else:
+            rep.lose(8, end_at, what)
+
+
+def _per_channel(counts: dict[int, int]) -> str:
+    return "(" + ", ".join(f"channel {c}: {n}" for c, n in sorted(counts.items())[:8]) + ")"
 
 
 def _summary_counts(path: Path) -> dict[int, int]:
