@@ -383,8 +383,11 @@ def _run_length(buf: np.ndarray, pos: int, stride: int, length: int) -> int:
     return run
 
 
-def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humble") -> str:
+def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humble",
+              found: dict[str, int] | None = None) -> str:
     """Read one MCAP file's data section into ``log``; returns a layout description.
+
+    ``found``, if given, is incremented by the number of messages per topic in the data section.
 
     Raises
     ------
@@ -475,6 +478,11 @@ def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humbl
                 mm.close()
     r.settle()
     r.flush()
+    if found is not None:
+        for cid, n in r.found.items():
+            ch = r.channels.get(cid)
+            if ch is not None:
+                found[ch.topic] = found.get(ch.topic, 0) + n
     if data_end is None:
         rep.notes.append("no data-end/footer record: the recording was cut off; every complete message "
                          "before the cut was recovered (as `mcap recover` does)")

@@ -7,6 +7,13 @@ MCAP storage: each file goes through :func:`qlog.io.mcap.read_into`, so a bag cu
 off mid-recording is recovered the same way as a plain MCAP file. A bare
 ``.db3`` file (no metadata.yaml) is read too. Bags without embedded definitions
 (metadata before v4) are decoded with the rosbags store of their ROS distro.
+
+Damage: a database shorter than its header declares is read as far as sqlite
+can (rows are fetched in rowid ranges and unreadable ranges are skipped), with
+the missing bytes reported (status truncated); unreadable rows inside the file
+make it malformed. An unreadable or incomplete metadata.yaml is reported and the
+storage files in the folder are read without it. The message counts that
+metadata.yaml declares (per topic, in total) are checked against the storage.
 """
 
 from __future__ import annotations
@@ -63,47 +70,158 @@ def read(path: Path, options: ImportOptions) -> Flight:
     p = Path(path)
     rep = ImportReport(format=NAME)
     log = TopicLog(p, NAME, __name__, options, rep)
-    meta = _metadata(p) if p.is_dir() else {}
+    meta = _metadata_or_files(p, rep) if p.is_dir() else {}
     storage = meta.get("storage_identifier", "sqlite3")
     distro = _distro(meta)
+    found: dict[str, int] = {}
     if storage == "mcap":
         from .mcap import read_into
 
-        files = [p / Path(x).name for x in meta.get("relative_file_paths", [])]
-        missing = [str(x) for x in files if not x.is_file()]
-        if missing or not files:
-            raise FormatError(p, f"metadata.yaml lists storage files that are missing: "
-                                 f"{missing or 'none listed'}")
-        layouts = [read_into(f, log, rep, distro) for f in files]
+        files = _storage_files(p, meta, rep)
+        layouts = [read_into(f, log, rep, distro, found) for f in files]
         layout = (f"rosbag2 v{meta.get('version', '?')} mcap storage, {len(files)} file(s): "
                   + "; ".join(layouts))
     elif storage == "sqlite3":
-        layout = _read_sqlite(p, log, rep, distro, meta)
+        layout = _read_sqlite(p, log, rep, distro, meta, found)
     else:
         raise FormatError(p, f"storage plugin {storage!r} is not supported (expected sqlite3 or mcap)")
+    if meta.get("version") is not None:
+        _check_counts(p, meta, found, rep)
     return log.flight(layout, params={"ros_distro": distro, "rosbag2_version": meta.get("version")})
 
 
-def _metadata(p: Path) -> dict[str, Any]:
+def _storage_files(p: Path, meta: dict[str, Any], rep: ImportReport | None = None) -> list[Path]:
+    """The storage files metadata.yaml lists; absent ones (a split bag cut short) are reported to ``rep``."""
+    files = [p / Path(x).name for x in meta.get("relative_file_paths", [])] if p.is_dir() else [p]
+    there = [x for x in files if x.is_file()]
+    if not there or len(there) < len(files) and rep is None:
+        missing = [str(x) for x in files if not x.is_file()]
+        raise FormatError(p, f"metadata.yaml lists storage files that are missing: {missing or 'none listed'}")
+    for x in files:
+        if not x.is_file() and rep is not None:
+            rep.miss(0, None, f"{x.name}: listed in metadata.yaml, absent from the folder")
+    return there
+
+
+REQUIRED = {1: ("version", "storage_identifier", "relative_file_paths", "duration", "starting_time",
+                "message_count", "topics_with_message_count"),
+            3: ("compression_format", "compression_mode"), 5: ("files",), 6: ("custom_data",),
+            8: ("ros_distro",)}
+"""metadata.yaml keys by the version that introduced them (rosbag2's version history)."""
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _ns(key: str) -> Any:
+    return lambda d: isinstance(d, dict) and _is_int(d.get(key))
+
+
+def _topic_entry(x: Any) -> bool:
+    m = x.get("topic_metadata") if isinstance(x, dict) else None
+    return (isinstance(m, dict) and _is_int(x.get("message_count"))
+            and all(isinstance(m.get(k), str) for k in ("name", "type", "serialization_format")))
+
+
+def _file_entry(x: Any) -> bool:
+    return (isinstance(x, dict) and isinstance(x.get("path"), str) and _is_int(x.get("message_count"))
+            and _ns("nanoseconds")(x.get("duration")) and _ns("nanoseconds_since_epoch")(x.get("starting_time")))
+
+
+_SHAPES = {
+    "duration": _ns("nanoseconds"), "starting_time": _ns("nanoseconds_since_epoch"), "message_count": _is_int,
+    "topics_with_message_count": lambda v: isinstance(v, list) and all(map(_topic_entry, v)),
+    "compression_format": lambda v: isinstance(v, str), "compression_mode": lambda v: isinstance(v, str),
+    "files": lambda v: isinstance(v, list) and all(map(_file_entry, v)),
+    "custom_data": lambda v: v is None or isinstance(v, dict), "ros_distro": lambda v: isinstance(v, str),
+}
+"""What each metadata.yaml value must look like (rosbag2's metadata schema)."""
+
+
+def _metadata_or_files(p: Path, rep: ImportReport) -> dict[str, Any]:
+    """metadata.yaml, checked; if it is unusable, the storage files found in the folder (and a report)."""
+    where = p / "metadata.yaml"
+    try:
+        meta, problems = _metadata(p)
+    except FormatError as e:
+        files = sorted(p.glob("*.db3")) or sorted(p.glob("*.mcap"))
+        if not files:
+            raise
+        found = f"read the {len(files)} storage file(s) in the folder without it"
+        if where.is_file():
+            rep.lose(0, where.stat().st_size, f"metadata.yaml: {e.problem}; {found}")
+        else:
+            rep.status = "truncated"              # rosbag2 writes metadata.yaml when a recording is closed
+            rep.notes.append(f"no metadata.yaml (the recording was not closed); {found}")
+        return {"storage_identifier": "mcap" if files[0].suffix == ".mcap" else "sqlite3",
+                "relative_file_paths": [f.name for f in files]}
+    if problems:
+        rep.lose(0, where.stat().st_size, "metadata.yaml: " + "; ".join(problems))
+    return meta
+
+
+def _metadata(p: Path) -> tuple[dict[str, Any], list[str]]:
+    """The bag information of metadata.yaml and what is missing or inconsistent in it."""
     from ruamel.yaml import YAML, YAMLError
 
     where = p / "metadata.yaml"
     try:
         doc = YAML(typ="safe").load(where.read_text(encoding="utf-8"))
         info = doc["rosbag2_bagfile_information"]
-    except (OSError, UnicodeDecodeError, YAMLError, KeyError, TypeError) as e:
+    except (OSError, UnicodeDecodeError, YAMLError, KeyError, TypeError, ValueError, RecursionError) as e:
         raise FormatError(where, f"not a readable rosbag2 metadata file ({one_line(e)})") from e
     files = info.get("relative_file_paths", []) if isinstance(info, dict) else None
     if not (isinstance(info, dict) and isinstance(files, list) and all(isinstance(x, str) for x in files)):
         raise FormatError(where, "rosbag2_bagfile_information must be a mapping with a list of "
                                  "relative_file_paths")
-    try:
-        int(info.get("version", 9) or 9)
-    except (TypeError, ValueError) as e:
-        raise FormatError(where, f"version {info.get('version')!r} is not an integer") from e
+    version = info.get("version")
+    if not isinstance(version, int) or isinstance(version, bool) or not 1 <= version <= 99:
+        raise FormatError(where, f"version {version!r} is not a rosbag2 metadata version")
     if not isinstance(info.get("storage_identifier", "sqlite3"), str):
         raise FormatError(where, "storage_identifier is not a string")
-    return info
+    problems = []
+    need = [k for v, keys in REQUIRED.items() if version >= v for k in keys if k not in info]
+    if need:
+        problems.append(f"keys missing for version {version}: {', '.join(need)}")
+    bad = [k for k, ok in _SHAPES.items() if k in info and not ok(info[k])]
+    if bad:
+        problems.append(f"values of the wrong shape: {', '.join(bad)}")
+    topics = _counts(info)
+    total = info.get("message_count")
+    if isinstance(total, int) and "topics_with_message_count" in info and sum(topics.values()) != total:
+        problems.append(f"message_count {total} but the topics' counts sum to {sum(topics.values())}")
+    per_file = info.get("files")
+    if version >= 5 and isinstance(per_file, list) and len(per_file) != len(files):
+        problems.append(f"{len(files)} relative_file_paths but {len(per_file)} files entries")
+    return info, problems
+
+
+def _check_counts(p: Path, meta: dict[str, Any], found: dict[str, int], rep: ImportReport) -> None:
+    """Compare the message counts metadata.yaml declares with the messages in the storage files.
+
+    ``found`` holds per-topic counts of what was read (sqlite3: the decoded topics, plus ``""`` for the
+    table's row count; mcap: every topic).
+    """
+    declared = _counts(meta)
+    total = found.pop("", None)
+    pairs = [(t, n, found[t]) for t, n in declared.items() if t in found]
+    if total is not None and total >= 0 and isinstance(meta.get("message_count"), int):
+        pairs.append(("(all topics)", int(meta["message_count"]), total))
+    fewer = [f"{t}: {n} declared, {k} read" for t, n, k in pairs if k < n]
+    more = [f"{t}: {n} declared, {k} read" for t, n, k in pairs if k > n]
+    if not (fewer or more) or rep.lost_bytes or rep.missing_bytes:
+        if fewer or more:
+            rep.notes.append("metadata.yaml message counts not met (explained by the damage reported): "
+                             + "; ".join(fewer + more))
+        return
+    if fewer:                                    # the storage is whole by its own account: damage inside
+        rep.status = "malformed"
+        rep.notes.append(f"metadata.yaml declares more messages than the storage holds, which is whole by its "
+                         f"own header ({'; '.join(fewer)}): rows lost inside it, or a wrong metadata.yaml")
+    if more:
+        rep.lose(0, (p / "metadata.yaml").stat().st_size, f"metadata.yaml declares fewer messages than the "
+                                                          f"storage holds ({'; '.join(more)})")
 
 
 def _distro(meta: dict[str, Any]) -> str:
@@ -112,18 +230,15 @@ def _distro(meta: dict[str, Any]) -> str:
     return "foxy" if int(meta.get("version", 9) or 9) <= 4 else "humble"
 
 
-def _read_sqlite(p: Path, log: TopicLog, rep: ImportReport, distro: str, meta: dict[str, Any]) -> str:
+def _read_sqlite(p: Path, log: TopicLog, rep: ImportReport, distro: str, meta: dict[str, Any],
+                 found: dict[str, int]) -> str:
     mode = str(meta.get("compression_mode") or "").lower()
     if mode not in ("", "none"):
         return _read_with_rosbags(p, log, rep, distro, meta, mode)
-    files = [p / Path(x).name for x in meta.get("relative_file_paths", [])] if p.is_dir() else [p]
-    missing = [str(x) for x in files if not x.is_file()]
-    if missing or not files:
-        raise FormatError(p, f"metadata.yaml lists storage files that are missing: "
-                             f"{missing or 'none listed'}")
+    files = _storage_files(p, meta, rep)
     counts = _counts(meta) if len(files) == 1 else {}
     for f in files:
-        _read_db(f, log, rep, distro, counts)
+        _read_db(f, log, rep, distro, counts, found)
     return f"rosbag2 v{meta.get('version', '?')} sqlite3 storage, {len(files)} file(s)"
 
 
@@ -189,68 +304,133 @@ def _counts(meta: dict[str, Any]) -> dict[str, int]:
     return out
 
 
-def _read_db(path: Path, log: TopicLog, rep: ImportReport, distro: str, counts: dict[str, int]) -> None:
+def _read_db(path: Path, log: TopicLog, rep: ImportReport, distro: str, counts: dict[str, int],
+             found: dict[str, int]) -> None:
     """One .db3 file: its topics and definitions, then the wanted messages in row order, in bulk."""
+    short = _check_size(path, rep)
     try:
         con = sqlite3.connect(f"file:{path}?immutable=1", uri=True)
+        # sqlite refuses a file shorter than its header's page count unless the schema is "writable";
+        # the connection is immutable (read-only), so this only lets it read the pages that are there
+        con.execute("PRAGMA writable_schema=ON")
     except _SQL_ERRORS as e:
         raise FormatError(path, f"sqlite database unreadable ({one_line(e)})") from e
     con.text_factory = lambda b: b.decode("utf-8", errors="replace")
     try:
         try:
             tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+            if not tables:
+                raise FormatError(path, "the sqlite schema (page 1) lists no tables: damaged, or not a rosbag2 "
+                                        "database (expected tables messages and topics)")
             if not {"messages", "topics"} <= tables:
                 raise FormatError(path, f"not a rosbag2 database: tables {sorted(tables)}, expected messages "
                                         f"and topics")
-            defs = {}
+            topic_rows = con.execute("SELECT id, name, type, serialization_format FROM topics "
+                                     "ORDER BY id").fetchall()
+        except _SQL_ERRORS as e:
+            raise FormatError(path, f"sqlite database unreadable ({one_line(e)})") from e
+        defs = {}
+        try:
             if "message_definitions" in tables:
                 defs = {r[0]: (r[1], r[2]) for r in con.execute(
                     "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions")}
-            topic_rows = con.execute("SELECT id, name, type, serialization_format FROM topics "
-                                     "ORDER BY id").fetchall()
-            (total,) = con.execute("SELECT COUNT(*) FROM messages").fetchone()
         except _SQL_ERRORS as e:
-            raise FormatError(path, f"sqlite database unreadable ({one_line(e)})") from e
-        rep.records_read += int(total)
+            _damaged(rep, short, f"{path.name}: message_definitions unreadable ({one_line(e)}); the "
+                                 f"{distro} store's definitions used")
+        try:
+            (total,) = con.execute("SELECT COUNT(*) FROM messages").fetchone()
+            found[""] = found.get("", 0) + int(total)
+            rep.records_read += int(total)
+        except _SQL_ERRORS as e:
+            found[""] = -1 << 62                 # unknown: never compared
+            _damaged(rep, short, f"{path.name}: the messages table cannot be counted ({one_line(e)})")
         topics: dict[int, tuple[str, Any]] = {}
         for tid, name, msgtype, ser in topic_rows:
+            if not (isinstance(name, str) and isinstance(msgtype, str) and isinstance(tid, int)):
+                _damaged(rep, short, f"{path.name}: a garbled row of the topics table skipped")
+                continue
             wanted = log.declare(name, msgtype, counts.get(name))
             if ser != "cdr":
                 rep.notes.append(f"{name}: serialization {ser!r} is not CDR; topic ignored")
                 continue
             enc, text = defs.get(msgtype, ("", ""))
-            ts = _typestore(msgtype, text or "", enc or "", distro)
+            ts = _typestore(msgtype, str(text or ""), str(enc or ""), distro)
             if wanted and _known(ts, name, msgtype, rep, distro):
                 topics[int(tid)] = (name, ts)
         if topics:
-            _read_messages(con, path, topics, log, rep)
+            _read_messages(con, path, topics, log, rep, found, short)
     finally:
         con.close()
+
+
+def _check_size(path: Path, rep: ImportReport) -> bool:
+    """Report a database shorter than its header declares (a cut file); True if it is."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(100)
+    if len(head) < 100:
+        rep.miss(size, 100, f"{path.name}: the sqlite header is cut off")
+        return True
+    page = int.from_bytes(head[16:18], "big")
+    page = 65536 if page == 1 else page
+    pages = int.from_bytes(head[28:32], "big")
+    valid = pages and head[24:28] == head[92:96]  # the in-header size is valid only with matching counters
+    if page < 512 or page & (page - 1):
+        return False                              # a garbled header: sqlite itself will complain
+    if valid and size < pages * page:
+        rep.miss(size, pages * page, f"{path.name}: the sqlite header declares {pages} pages of {page} bytes")
+        return True
+    if valid and size > pages * page:
+        rep.lose(pages * page, size, f"{path.name}: bytes beyond the {pages} pages the sqlite header declares")
+        return False
+    if size % page:
+        rep.miss(size, size + page - size % page, f"{path.name}: the last sqlite page is incomplete")
+        return True
+    return False
+
+
+def _damaged(rep: ImportReport, short: bool, why: str) -> None:
+    """Damage inside a database: malformed, unless the file is cut (then the cut explains it)."""
+    rep.notes.append(why)
+    if not short:
+        rep.status = "malformed"
 
 
 _BULK = ("SELECT CAST(group_concat(data, x'') AS BLOB), group_concat(length(data)), group_concat(timestamp), "
          "{tids}, max(id), count(*) FROM (SELECT id, topic_id, timestamp, data FROM messages "
          "WHERE id > ? AND topic_id IN ({ids}) ORDER BY id LIMIT {n})")
 """One query per FETCH messages; the subquery's ORDER BY id fixes the order every aggregate sees."""
+_NEXT = "SELECT id, data FROM messages WHERE id > ? AND topic_id IN ({ids}) ORDER BY id LIMIT 1"
 
 
 def _read_messages(con: sqlite3.Connection, path: Path, topics: dict[int, tuple[str, Any]], log: TopicLog,
-                   rep: ImportReport) -> None:
-    """Fetch FETCH rows per query, concatenated by sqlite itself (no Python object per message)."""
+                   rep: ImportReport, found: dict[str, int], short: bool) -> None:
+    """Fetch up to FETCH rows per query, concatenated by sqlite itself (no Python object per message).
+
+    A query that meets an unreadable page is retried on fewer rows until the readable rows before the
+    page are in; the rows on the page are then skipped (:func:`_next_readable`) and reported.
+    """
     single = len(topics) == 1
-    query = _BULK.format(tids="min(topic_id)" if single else "group_concat(topic_id)",
-                         ids=",".join(str(i) for i in topics), n=FETCH)
-    last, read = -1, 0
+    queries: dict[int, str] = {}
+    last, read, n, lost = -1, 0, FETCH, []
     while True:
+        q = queries.get(n) or queries.setdefault(n, _BULK.format(
+            tids="min(topic_id)" if single else "group_concat(topic_id)", ids=",".join(map(str, topics)), n=n))
         try:
-            data, lens, stamps, tids, last_id, count = con.execute(query, (last,)).fetchone()
-        except _SQL_ERRORS as e:
-            rep.status = "malformed"
-            rep.notes.append(f"{path}: sqlite read failed after {read} messages ({one_line(e)}); "
-                             f"kept what was read")
-            return
+            data, lens, stamps, tids, last_id, count = con.execute(q, (last,)).fetchone()
+        except _SQL_ERRORS:
+            if n > 1:
+                n = max(1, n // 16)
+                continue
+            nxt = _next_readable(con, _NEXT.format(ids=",".join(map(str, topics))), last)
+            lost.append((last + 1, nxt))
+            if nxt is None:
+                break
+            # nxt reads on its own; should the bulk query still fail there, skip that row too
+            last, n = (nxt - 1 if nxt > last + 1 else nxt), FETCH
+            continue
         if not count:
-            return
+            break
         size = _ints(lens)
         if not isinstance(data, bytes) or int(size.sum()) != len(data) or size.size != count:
             raise FormatError(path, "messages table holds non-blob data; not a rosbag2 database")
@@ -263,9 +443,48 @@ def _read_messages(con: sqlite3.Connection, path: Path, topics: dict[int, tuple[
         for i in groups:
             sel = slice(None) if len(groups) == 1 else tid == i
             name, ts = topics[i]
+            found[name] = found.get(name, 0) + (int(count) if len(groups) == 1 else int(np.count_nonzero(sel)))
             log.add(name, RawBatch(buf, start[sel], size[sel], t[sel]), ts, cdr=True)
         last = int(last_id)
         read += int(count)
+        n = FETCH
+    if lost:
+        spans = ", ".join(f"{a}..{b - 1 if b is not None else 'end'}" for a, b in lost[:10])
+        _damaged(rep, short, f"{path.name}: rows with id {spans} unreadable (database disk image is "
+                             f"malformed); {read} messages of the decoded topics read")
+
+
+def _next_readable(con: sqlite3.Connection, query: str, last: int) -> int | None:
+    """The first readable row id after the unreadable row that follows ``last``; None if there is none.
+
+    Steps ahead exponentially until a seek past the damaged page succeeds, then bisects back to the
+    first row after it.
+    """
+    def probe(x: int) -> int | None | bool:
+        try:
+            row = con.execute(query, (x,)).fetchone()
+        except _SQL_ERRORS:
+            return False
+        return None if row is None else int(row[0])
+
+    step, bad = 1, last
+    while True:
+        got = probe(bad + step)
+        if got is not False:
+            break
+        bad += step
+        step *= 2
+        if bad > 1 << 62:
+            return None
+    good, hit = bad + step, got
+    while good - bad > 1:                       # probe(bad) fails, probe(good) answers: narrow the gap
+        mid = (bad + good) // 2
+        got = probe(mid)
+        if got is False:
+            bad = mid
+        else:
+            good, hit = mid, got
+    return hit
 
 
 def _ints(text: str | int) -> np.ndarray:
