@@ -204,6 +204,181 @@ def test_rosbag2_without_definitions_uses_the_distro_store(tmp_path: Path) -> No
     assert_matches(f, truth, names=("imu", "odometry"))
 
 
+def _records(data: bytes, pos: int) -> list[tuple[int, int, int, int]]:
+    """(start, op, data start, end) of every record of a ROS 1 bag from ``pos`` on."""
+    out = []
+    while pos + 4 <= len(data):
+        (hlen,) = struct.unpack_from("<I", data, pos)
+        header = data[pos + 4 : pos + 4 + hlen]
+        op = header[header.index(b"op=") + 3]
+        (dlen,) = struct.unpack_from("<I", data, pos + 4 + hlen)
+        body = pos + 8 + hlen
+        out.append((pos, op, body, body + dlen))
+        pos = body + dlen
+    return out
+
+
+def test_rosbag1_cut_to_4_kb_is_truncated_with_what_the_header_declares(tmp_path: Path) -> None:
+    p = write_rosbag1(small_flight(duration_s=3.0), tmp_path / "f.bag", chunk_size=1 << 18)
+    data = p.read_bytes()
+    chunks = sum(1 for r in _records(data, len(rosbag.MAGIC)) if r[1] == 5)
+    assert chunks >= 2 and load(p, format="rosbag1").meta.report["layout"].startswith(
+        f"rosbag v2.0, indexed, {chunks} chunk(s)")
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[:4096])  # inside the bag header's padding
+    rep = load(cut, format="rosbag1").meta.report
+    assert rep["status"] == "truncated" and rep["records_read"] == 0
+    (gone,) = rep["missing_bytes"]
+    assert gone["start"] == 4096 and f"declares {chunks} chunk(s)" in gone["reason"]
+    header_end = _records(data, len(rosbag.MAGIC))[0][3]
+    cut.write_bytes(data[:header_end])  # the whole bag header, nothing else
+    f = load(cut, format="rosbag1")
+    rep = f.meta.report
+    assert rep["status"] == "truncated" and rep["truncated_tail_bytes"] == 0
+    assert rep["missing_bytes"][0]["start"] == header_end and f"byte {_cut_index(p)}" in rep["missing_bytes"][0][
+        "reason"]
+    assert any(i.kind == "truncated" and "declared but missing" in i.message for i in f.meta.issues)
+
+
+def test_rosbag1_cut_inside_the_index_keeps_every_message_but_is_truncated(tmp_path: Path) -> None:
+    truth = small_flight()
+    p = write_rosbag1(truth, tmp_path / "f.bag", chunk_size=1 << 14)
+    data = p.read_bytes()
+    infos = [r for r in _records(data, _cut_index(p)) if r[1] == 6]
+    assert len(infos) > 3
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: infos[-1][0]])  # the last chunk info record is gone
+    f = load(cut, format="rosbag1")
+    rep = f.meta.report
+    assert_matches(f, truth)
+    assert rep["status"] == "truncated" and "indexed" in rep["layout"] and not rep["lost_bytes"]
+    assert "chunk info records" in rep["missing_bytes"][0]["reason"]
+
+
+def test_rosbag1_chunk_info_count_not_met_is_malformed_at_that_chunk(tmp_path: Path) -> None:
+    p = write_rosbag1(small_flight(), tmp_path / "f.bag", chunk_size=1 << 14)
+    data = bytearray(p.read_bytes())
+    start, _, body, _ = [r for r in _records(bytes(data), _cut_index(p)) if r[1] == 6][1]
+    (chunk_pos,) = struct.unpack_from("<Q", data, data.index(b"chunk_pos=", start) + len(b"chunk_pos="))
+    (count,) = struct.unpack_from("<I", data, body + 4)
+    struct.pack_into("<I", data, body + 4, count + 1)  # the second chunk's first connection: one more
+    bad = tmp_path / "bad.bag"
+    bad.write_bytes(bytes(data))
+    rep = load(bad, format="rosbag1").meta.report
+    assert rep["status"] == "malformed" and rep["records_read"] == load(p).meta.report["records_read"]
+    (lost,) = rep["lost_bytes"]
+    assert lost["start"] == chunk_pos and "chunk info declares" in lost["reason"]
+
+
+def test_rosbag1_damaged_lz4_chunk_keeps_every_other_chunk(tmp_path: Path) -> None:
+    truth = small_flight(duration_s=3.0)
+    p = write_rosbag1(truth, tmp_path / "f.bag", compression="lz4", chunk_size=1 << 14)
+    data = bytearray(p.read_bytes())
+    chunks = [r for r in _records(bytes(data), len(rosbag.MAGIC)) if r[1] == 5]
+    assert len(chunks) >= 4
+    s, _, body, e = chunks[2]
+    data[body : body + 16] = b"\xff" * 16  # the lz4 frame header of chunk 3
+    bad = tmp_path / "bad.bag"
+    bad.write_bytes(bytes(data))
+    f = load(bad, format="rosbag1")
+    rep = f.meta.report
+    assert rep["status"] == "malformed" and rep["skipped_reasons"] == {"damaged chunk": 1}
+    assert [(x["start"], x["end"]) for x in rep["lost_bytes"]] == [(s, e)]
+    kept = np.isin(np.round(truth.imu.t_s * 1e9), np.round(f.imu.t_s * 1e9))
+    assert kept[0] and kept[-1] and 0 < np.count_nonzero(~kept) < len(truth.imu) // 3
+
+
+def _db(bag: Path) -> Path:
+    return next(bag.glob("*.db3"))
+
+
+def test_rosbag2_cut_db3_keeps_the_readable_rows_and_reports_the_missing_pages(tmp_path: Path) -> None:
+    truth = small_flight(duration_s=4.0)
+    p = write_rosbag2(truth, tmp_path / "bag")
+    db = _db(p)
+    data = db.read_bytes()
+    cut = len(data) // 2 + 123
+    db.write_bytes(data[:cut])
+    f = load(p, format="rosbag2")
+    rep = f.meta.report
+    assert rep["status"] == "truncated" and not rep["lost_bytes"]
+    (gone,) = rep["missing_bytes"]
+    assert (gone["start"], gone["end"]) == (cut, len(data)) and "sqlite header declares" in gone["reason"]
+    kept = np.isin(np.round(truth.imu.t_s * 1e9), np.round(f.imu.t_s * 1e9))
+    assert kept[:10].all() and len(truth.imu) // 4 < kept.sum() < len(truth.imu)  # the pages that are there
+    assert np.array_equal(f.imu.gyro_b_rad_s, truth.imu.gyro_b_rad_s[kept])
+    assert any("unreadable" in x for x in rep["notes"])
+
+
+def test_rosbag2_damaged_page_inside_the_db3_is_skipped(tmp_path: Path) -> None:
+    truth = small_flight(duration_s=4.0)
+    p = write_rosbag2(truth, tmp_path / "bag")
+    db = _db(p)
+    data = bytearray(db.read_bytes())
+    page = int.from_bytes(data[16:18], "big")
+    mid = (len(data) // page // 2) * page
+    data[mid : mid + page] = bytes(page)
+    db.write_bytes(bytes(data))
+    f = load(p, format="rosbag2")
+    rep = f.meta.report
+    assert rep["status"] == "malformed" and not rep["missing_bytes"]
+    kept = np.isin(np.round(truth.imu.t_s * 1e9), np.round(f.imu.t_s * 1e9))
+    assert kept[0] and kept[-1] and 0 < np.count_nonzero(~kept) < len(truth.imu) // 4
+
+
+def test_rosbag2_unreadable_metadata_reads_the_storage_without_it(tmp_path: Path) -> None:
+    truth = small_flight()
+    p = write_rosbag2(truth, tmp_path / "bag")
+    meta = p / "metadata.yaml"
+    meta.write_bytes(meta.read_bytes()[:40] + b"\x00\xff: [" + meta.read_bytes()[40:])
+    f = load(p, format="rosbag2")
+    assert_matches(f, truth)
+    rep = f.meta.report
+    assert rep["status"] == "malformed" and rep["lost_bytes"][0]["reason"].startswith("metadata.yaml: ")
+    meta.unlink()  # never written: the recording was not closed
+    f = load(p, format="rosbag2")
+    assert_matches(f, truth)
+    assert f.meta.report["status"] == "truncated" and any("no metadata.yaml" in x for x in f.meta.report["notes"])
+
+
+def test_rosbag2_metadata_counts_are_declarations(tmp_path: Path) -> None:
+    truth = small_flight()
+    p = write_rosbag2(truth, tmp_path / "bag")
+    meta = p / "metadata.yaml"
+    text = meta.read_text()
+    k, n = len(truth.odometry), len(truth.imu) + len(truth.odometry) + len(truth.motors)
+    assert text.count(f"message_count: {k}") == 1 and text.count(f"message_count: {n}") == 2  # /odom; total, file
+    meta.write_text(text.replace(f"message_count: {k}", f"message_count: {k + 10}"))
+    rep = load(p, format="rosbag2").meta.report
+    assert rep["status"] == "malformed" and "topics' counts sum to" in rep["lost_bytes"][0]["reason"]
+    meta.write_text(text.replace(f"message_count: {k}", f"message_count: {k + 10}").replace(
+        f"message_count: {n}", f"message_count: {n + 10}"))   # consistent in itself, not met by the storage
+    rep = load(p, format="rosbag2").meta.report
+    assert rep["status"] == "malformed" and not rep["lost_bytes"]
+    assert any(f"/odom: {k + 10} declared, {k} read" in x for x in rep["notes"])
+    meta.write_text(text.replace("version: 9", "version: 4"))
+    rep = load(p, format="rosbag2").meta.report
+    assert rep["status"] == "complete"  # the keys of later versions are allowed
+    meta.write_text(text.replace("  ros_distro: rosbags\n", ""))
+    rep = load(p, format="rosbag2").meta.report
+    assert rep["status"] == "malformed" and "keys missing for version 9: ros_distro" in rep["lost_bytes"][0][
+        "reason"]
+
+
+def test_rosbag2_absent_split_file_is_truncated(tmp_path: Path) -> None:
+    truth = small_flight()
+    p = write_rosbag2(truth, tmp_path / "bag")
+    meta = p / "metadata.yaml"
+    db = _db(p).name
+    meta.write_text(meta.read_text().replace(f"relative_file_paths:\n  - {db}\n",
+                                             f"relative_file_paths:\n  - {db}\n  - bag_1.db3\n"))
+    f = load(p, format="rosbag2")
+    assert_matches(f, truth)
+    rep = f.meta.report
+    assert rep["status"] == "malformed"  # and the files list no longer matches relative_file_paths
+    assert any(m["reason"].startswith("bag_1.db3: listed in metadata.yaml") for m in rep["missing_bytes"])
+
+
 # real bags ------------------------------------------------------------------------------------
 
 
