@@ -201,6 +201,77 @@ def test_not_mcap(tmp_path: Path) -> None:
         qmcap.read(p, ImportOptions())
 
 
+def _tail(path: Path) -> tuple[int, list[tuple[int, int, int]]]:
+    """(position of the data end record, [(opcode, start, end)] of the records after it)."""
+    data = path.read_bytes()
+    pos = 8
+    while data[pos] != 0x0F:
+        pos += 9 + struct.unpack_from("<Q", data, pos + 1)[0]
+    end_at, out = pos, []
+    pos += 9 + struct.unpack_from("<Q", data, pos + 1)[0]
+    while pos < len(data) - 8:
+        end = pos + 9 + struct.unpack_from("<Q", data, pos + 1)[0]
+        out.append((data[pos], pos, end))
+        pos = end
+    return end_at, out
+
+
+def test_mcap_cut_inside_the_summary_is_truncated(tmp_path: Path) -> None:
+    truth = small_flight()
+    p = write_mcap(truth, tmp_path / "f.mcap", chunk_size=1 << 14)
+    end_at, summary = _tail(p)
+    assert [op for op, _, _ in summary][-1] == 2 and 11 in [op for op, _, _ in summary]
+    data = p.read_bytes()
+    for cut in (summary[0][2], summary[-1][2], len(data) - 3):  # after a summary record, the footer, in the magic
+        q = tmp_path / "cut.mcap"
+        q.write_bytes(data[:cut])
+        f = load(q, format="mcap")
+        rep = f.meta.report
+        assert_matches(f, truth)
+        assert rep["status"] == "truncated" and not rep["lost_bytes"] and rep["missing_bytes"], cut
+    q.write_bytes(data[: end_at + 13])  # exactly after the data end record
+    rep = load(q, format="mcap").meta.report
+    assert rep["status"] == "truncated" and rep["missing_bytes"][0]["start"] == end_at + 13
+
+
+def test_mcap_statistics_are_declarations(tmp_path: Path) -> None:
+    truth = small_flight()
+    p = write_mcap(truth, tmp_path / "f.mcap", chunk_size=1 << 14)
+    _, summary = _tail(p)
+    data = bytearray(p.read_bytes())
+    (_, s, _) = next(r for r in summary if r[0] == 11)
+    footer = next(r for r in summary if r[0] == 2)[1]
+    (count,) = struct.unpack_from("<Q", data, s + 9)
+    assert count == len(truth.imu) + len(truth.odometry) + len(truth.motors)
+    struct.pack_into("<Q", data, s + 9, count + 1)
+    q = tmp_path / "bad.mcap"
+    q.write_bytes(bytes(data))
+    rep = load(q, format="mcap").meta.report
+    assert rep["status"] == "malformed" and rep["lost_bytes"][0]["reason"] == "summary CRC mismatch"
+    struct.pack_into("<I", data, footer + 9 + 16, 0)  # summary CRC 0: not available; now only the count lies
+    q.write_bytes(bytes(data))
+    rep = load(q, format="mcap").meta.report
+    assert rep["status"] == "malformed" and len(rep["lost_bytes"]) == 1
+    assert f"the statistics declare {count + 1} message(s)" in rep["lost_bytes"][0]["reason"]
+    data[-1] ^= 0xFF  # the closing magic
+    q.write_bytes(bytes(data))
+    reasons = [x["reason"] for x in load(q, format="mcap").meta.report["lost_bytes"]]
+    assert "the closing magic expected after the footer" in reasons
+
+
+def test_mcap_damaged_chunk_count_mismatch_is_explained_not_doubled(tmp_path: Path) -> None:
+    truth = small_flight(duration_s=4.0)
+    p = write_mcap(truth, tmp_path / "f.mcap", chunk_size=1 << 14, compression="none")
+    s, e = _chunks(p)[2]
+    data = bytearray(p.read_bytes())
+    data[(s + e) // 2] ^= 0xFF
+    q = tmp_path / "bad.mcap"
+    q.write_bytes(bytes(data))
+    rep = load(q, format="mcap").meta.report
+    assert rep["status"] == "malformed" and len(rep["lost_bytes"]) == 1
+    assert any("the statistics declare" in n and "explained by the damage" in n for n in rep["notes"])
+
+
 def test_real_cubs2_mocap_mcap(real) -> None:
     p = real("mcap/cubs2_sportcub_fixedwing_qualisys_cub_stabilize_2025_11_13.mcap")
     assert detect(p) == "mcap"

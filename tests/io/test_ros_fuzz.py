@@ -58,7 +58,8 @@ def _damaged_copy(src: Path, victim: Path, damage) -> tuple[Path, tempfile.Tempo
     return dst, tmp
 
 
-def _check(fmt: str, path: Path) -> None:
+def _check(fmt: str, path: Path, cut: bool = False) -> None:
+    """A one-line QlogError, or a flight whose status is honest (``cut``: the file lost its tail)."""
     try:
         f = load(path, format=fmt)
     except QlogError as e:
@@ -68,6 +69,10 @@ def _check(fmt: str, path: Path) -> None:
     rep = f.meta.report
     assert rep["status"] in STATUS and rep["format"] == fmt
     assert rep["records_kept"] <= rep["records_read"]
+    if rep["status"] == "complete":
+        assert not rep["lost_bytes"] and not rep["missing_bytes"] and not rep["truncated_tail_bytes"]
+    if cut:
+        assert rep["status"] != "complete"
 
 
 KINDS = ["rosbag1-lz4", "rosbag1", "mcap", "rosbag2", "rosbag2-mcap"]
@@ -81,7 +86,7 @@ def test_truncation(files, kind: str, frac: float) -> None:
     n = victim.stat().st_size
     path, tmp = _damaged_copy(src, victim, lambda b: b[: int(frac * n)])
     with tmp:
-        _check(fmt, path)
+        _check(fmt, path, cut=int(frac * n) < n)
 
 
 @pytest.mark.parametrize("kind", KINDS + ["rosbag2-metadata"])
