@@ -62,7 +62,6 @@ def read(path: Path, options: ImportOptions) -> Flight:
     with open(p, "rb") as f:
         if f.read(len(MAGIC)) != MAGIC:
             raise FormatError(p, f"not a ROS 1 bag: expected the magic line {MAGIC!r}")
-        size = p.stat().st_size
         mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
         try:
             layout = _Bag(p, log, rep, mm).read()
@@ -241,21 +240,22 @@ class _Bag:
                                  f"before the end of the file")
             elif len(self.chunks) < chunk_count:
                 rep.notes.append(f"the bag header declares {chunk_count} chunk(s); {len(self.chunks)} found")
-        for pos, counts in sorted(infos.items()) if infos else ():
+        declared = infos or {}
+        for pos, counts in sorted(declared.items()):
             ch = self.chunks.get(pos)
             if ch is None:
                 n = sum(counts.values())
                 if pos >= size:
                     rep.miss(size, None, f"chunk info: chunk at byte {pos} with {n} message(s)")
                 else:
-                    rep.lose(pos, _after(infos, pos, index_pos), f"chunk info: no readable chunk at byte {pos} "
+                    rep.lose(pos, _after(declared, pos, index_pos), f"chunk info: no readable chunk at byte {pos} "
                                                                f"({n} message(s) lost)")
             elif ch.read is not None and ch.read != {c: k for c, k in counts.items() if k}:
                 rep.lose(pos, ch.end, f"chunk at byte {pos}: {sum(ch.read.values())} message(s) read, its chunk "
                                       f"info declares {sum(counts.values())}")
         last = max(self.chunks, default=None)
         for pos, ch in sorted(self.chunks.items()):
-            if self.index_complete and pos not in infos:
+            if self.index_complete and pos not in declared:
                 rep.lose(pos, ch.end, f"chunk at byte {pos} is missing from the bag's index")
             if ch.read is not None and ch.read != {c: k for c, k in ch.indexed.items() if k}:
                 what = (f"chunk at byte {pos}: {sum(ch.read.values())} message(s) read, its index records "

@@ -19,6 +19,7 @@ metadata.yaml declares (per topic, in total) are checked against the storage.
 from __future__ import annotations
 
 import sqlite3
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -233,25 +234,62 @@ def _distro(meta: dict[str, Any]) -> str:
 def _read_sqlite(p: Path, log: TopicLog, rep: ImportReport, distro: str, meta: dict[str, Any],
                  found: dict[str, int]) -> str:
     mode = str(meta.get("compression_mode") or "").lower()
-    if mode not in ("", "none"):
+    mode = "" if mode == "none" else mode
+    zstd = str(meta.get("compression_format") or "").lower() == "zstd"
+    if mode not in ("", "file", "message") or mode and not zstd:
         return _read_with_rosbags(p, log, rep, distro, meta, mode)
     files = _storage_files(p, meta, rep)
     counts = _counts(meta) if len(files) == 1 else {}
     for f in files:
-        _read_db(f, log, rep, distro, counts, found)
-    return f"rosbag2 v{meta.get('version', '?')} sqlite3 storage, {len(files)} file(s)"
+        if mode == "file":
+            with tempfile.TemporaryDirectory() as tmp:
+                db, cut = _unzstd(f, Path(tmp) / (f.stem or "storage.db3"), rep)
+                _read_db(db, log, rep, distro, counts, found, cut=cut, origin=f.name)
+        else:
+            _read_db(f, log, rep, distro, counts, found, per_message_zstd=mode == "message")
+    how = f", zstd {mode} compression" if mode else ""
+    return f"rosbag2 v{meta.get('version', '?')} sqlite3 storage, {len(files)} file(s){how}"
+
+
+def _unzstd(src: Path, dst: Path, rep: ImportReport) -> tuple[Path, bool]:
+    """Decompress a file-compressed storage file; a damaged or cut stream keeps what decompressed before it.
+
+    Returns the decompressed file and whether the stream was incomplete.
+    """
+    import zstandard
+
+    cut = False
+    with open(src, "rb") as fin, open(dst, "wb") as fout:
+        reader = zstandard.ZstdDecompressor().stream_reader(fin, read_across_frames=True)
+        while True:
+            try:
+                block = reader.read(1 << 20)
+            except (zstandard.ZstdError, OSError, MemoryError) as e:
+                cut = True
+                rep.notes.append(f"{src.name}: the zstd stream breaks after {fout.tell()} decompressed bytes "
+                                 f"({one_line(e)}); the database is read as far as it goes")
+                break
+            if not block:
+                break
+            fout.write(block)
+        if not cut and fout.tell() == 0:
+            cut = True
+            rep.notes.append(f"{src.name}: the zstd stream holds no data")
+    if cut:
+        rep.lose(0, src.stat().st_size, f"{src.name}: damaged or incomplete zstd stream")
+    return dst, cut
 
 
 def _read_with_rosbags(p: Path, log: TopicLog, rep: ImportReport, distro: str, meta: dict[str, Any],
                        mode: str) -> str:
     """Compressed bags: rosbags' reader decompresses (file or per message); messages batched from its loop."""
     from rosbags.rosbag2 import Reader
-    from rosbags.rosbag2.errors import ReaderError
 
+    damage = _rosbags_damage()
     try:
         reader = Reader(p)
         reader.open()
-    except (ReaderError, OSError, ValueError, KeyError, TypeError) as e:
+    except damage as e:
         raise FormatError(p, f"rosbag2 storage unreadable: {one_line(e)}") from e
     try:
         conns = {}
@@ -269,7 +307,7 @@ def _read_with_rosbags(p: Path, log: TopicLog, rep: ImportReport, distro: str, m
                 if len(raws) >= FETCH:
                     log.add(c.topic, RawBatch.from_messages(raws, times), conns[c.id][1])
                     pending[c.id] = ([], [])
-        except (ReaderError, OSError, ValueError) as e:
+        except damage as e:
             rep.status = "malformed"
             rep.notes.append(f"{p}: reading stopped early ({one_line(e)}); kept what was read")
         for cid, (raws, times) in pending.items():
@@ -278,6 +316,30 @@ def _read_with_rosbags(p: Path, log: TopicLog, rep: ImportReport, distro: str, m
     finally:
         reader.close()
     return f"rosbag2 v{meta.get('version', '?')} sqlite3 storage, {mode} compression (read through rosbags)"
+
+
+def _rosbags_damage() -> tuple[type[BaseException], ...]:
+    """What rosbags' reader raises on damaged storage (its sqlite is apsw, its zstd backports.zstd)."""
+    from rosbags.rosbag2.errors import ReaderError
+
+    errs: list[type[BaseException]] = [ReaderError, OSError, ValueError, KeyError, TypeError, IndexError, EOFError,
+                                       MemoryError, sqlite3.Error]
+    try:
+        import apsw
+
+        errs.append(apsw.Error)
+    except ImportError:
+        pass
+    try:
+        from backports import zstd
+    except ImportError:
+        try:
+            from compression import zstd  # type: ignore[import-not-found,no-redef]
+        except ImportError:
+            zstd = None  # type: ignore[assignment]
+    if zstd is not None:
+        errs.append(zstd.ZstdError)
+    return tuple(errs)
 
 
 def _typestore(msgtype: str, text: str, fmt: str, distro: str) -> Any:
@@ -305,9 +367,16 @@ def _counts(meta: dict[str, Any]) -> dict[str, int]:
 
 
 def _read_db(path: Path, log: TopicLog, rep: ImportReport, distro: str, counts: dict[str, int],
-             found: dict[str, int]) -> None:
-    """One .db3 file: its topics and definitions, then the wanted messages in row order, in bulk."""
-    short = _check_size(path, rep)
+             found: dict[str, int], per_message_zstd: bool = False, cut: bool = False,
+             origin: str | None = None) -> None:
+    """One .db3 file: its topics and definitions, then the wanted messages in row order, in bulk.
+
+    ``per_message_zstd``: every message blob is a zstd frame (message compression); ``cut``: the file
+    is what a damaged compressed stream gave (its own size check is moot then), ``origin`` its name.
+    """
+    if cut and path.stat().st_size < 16:
+        raise FormatError(origin or path, "no sqlite database could be decompressed")
+    short = _check_size(path, rep) if not cut else True
     try:
         con = sqlite3.connect(f"file:{path}?immutable=1", uri=True)
         # sqlite refuses a file shorter than its header's page count unless the schema is "writable";
@@ -342,6 +411,7 @@ def _read_db(path: Path, log: TopicLog, rep: ImportReport, distro: str, counts: 
             found[""] = found.get("", 0) + int(total)
             rep.records_read += int(total)
         except _SQL_ERRORS as e:
+            total = None
             found[""] = -1 << 62                 # unknown: never compared
             _damaged(rep, short, f"{path.name}: the messages table cannot be counted ({one_line(e)})")
         topics: dict[int, tuple[str, Any]] = {}
@@ -357,8 +427,9 @@ def _read_db(path: Path, log: TopicLog, rep: ImportReport, distro: str, counts: 
             ts = _typestore(msgtype, str(text or ""), str(enc or ""), distro)
             if wanted and _known(ts, name, msgtype, rep, distro):
                 topics[int(tid)] = (name, ts)
-        if topics:
-            _read_messages(con, path, topics, log, rep, found, short)
+        read = _read_messages(con, path, topics, log, rep, found, short, per_message_zstd) if topics else 0
+        if total is None:
+            rep.records_read += read
     finally:
         con.close()
 
@@ -400,24 +471,36 @@ _BULK = ("SELECT CAST(group_concat(data, x'') AS BLOB), group_concat(length(data
          "{tids}, max(id), count(*) FROM (SELECT id, topic_id, timestamp, data FROM messages "
          "WHERE id > ? AND topic_id IN ({ids}) ORDER BY id LIMIT {n})")
 """One query per FETCH messages; the subquery's ORDER BY id fixes the order every aggregate sees."""
+_ROWS = ("SELECT id, topic_id, timestamp, data FROM messages WHERE id > ? AND topic_id IN ({ids}) ORDER BY id "
+         "LIMIT {n}")
+"""Message compression: the rows one by one (each blob is decompressed on its own)."""
 _NEXT = "SELECT id, data FROM messages WHERE id > ? AND topic_id IN ({ids}) ORDER BY id LIMIT 1"
 
 
 def _read_messages(con: sqlite3.Connection, path: Path, topics: dict[int, tuple[str, Any]], log: TopicLog,
-                   rep: ImportReport, found: dict[str, int], short: bool) -> None:
+                   rep: ImportReport, found: dict[str, int], short: bool, per_message_zstd: bool = False) -> int:
     """Fetch up to FETCH rows per query, concatenated by sqlite itself (no Python object per message).
 
     A query that meets an unreadable page is retried on fewer rows until the readable rows before the
-    page are in; the rows on the page are then skipped (:func:`_next_readable`) and reported.
+    page are in; the rows on the page are then skipped (:func:`_next_readable`) and reported. Returns
+    the number of rows read.
     """
     single = len(topics) == 1
     queries: dict[int, str] = {}
     last, read, n, lost = -1, 0, FETCH, []
     while True:
-        q = queries.get(n) or queries.setdefault(n, _BULK.format(
+        q = queries.get(n) or queries.setdefault(n, (_ROWS if per_message_zstd else _BULK).format(
             tids="min(topic_id)" if single else "group_concat(topic_id)", ids=",".join(map(str, topics)), n=n))
         try:
-            data, lens, stamps, tids, last_id, count = con.execute(q, (last,)).fetchone()
+            if per_message_zstd:
+                rows = con.execute(q, (last,)).fetchall()
+                count = len(rows)
+                if count:
+                    _add_compressed(rows, topics, log, rep, found)
+                    last, read, n = int(rows[-1][0]), read + count, FETCH
+                    continue
+            else:
+                data, lens, stamps, tids, last_id, count = con.execute(q, (last,)).fetchone()
         except _SQL_ERRORS:
             if n > 1:
                 n = max(1, n // 16)
@@ -443,7 +526,7 @@ def _read_messages(con: sqlite3.Connection, path: Path, topics: dict[int, tuple[
         for i in groups:
             sel = slice(None) if len(groups) == 1 else tid == i
             name, ts = topics[i]
-            found[name] = found.get(name, 0) + (int(count) if len(groups) == 1 else int(np.count_nonzero(sel)))
+            found[name] = found.get(name, 0) + (int(count) if len(groups) == 1 else int(np.count_nonzero(tid == i)))
             log.add(name, RawBatch(buf, start[sel], size[sel], t[sel]), ts, cdr=True)
         last = int(last_id)
         read += int(count)
@@ -452,6 +535,29 @@ def _read_messages(con: sqlite3.Connection, path: Path, topics: dict[int, tuple[
         spans = ", ".join(f"{a}..{b - 1 if b is not None else 'end'}" for a, b in lost[:10])
         _damaged(rep, short, f"{path.name}: rows with id {spans} unreadable (database disk image is "
                              f"malformed); {read} messages of the decoded topics read")
+    return read
+
+
+def _add_compressed(rows: list[tuple], topics: dict[int, tuple[str, Any]], log: TopicLog, rep: ImportReport,
+                    found: dict[str, int]) -> None:
+    """Decompress message-compressed rows and feed them per topic; an undecompressable message is skipped."""
+    import zstandard
+
+    dctx = zstandard.ZstdDecompressor()
+    per: dict[int, tuple[list[bytes], list[int]]] = {}
+    for _, tid, stamp, blob in rows:
+        try:
+            raw = dctx.decompressobj().decompress(bytes(blob))
+        except (zstandard.ZstdError, TypeError, MemoryError):
+            rep.skip("undecompressable zstd message")
+            continue
+        raws, times = per.setdefault(int(tid), ([], []))
+        raws.append(raw)
+        times.append(int(stamp))
+    for tid, (raws, times) in per.items():
+        name, ts = topics[tid]
+        found[name] = found.get(name, 0) + len(raws)
+        log.add(name, RawBatch.from_messages(raws, times), ts, cdr=True)
 
 
 def _next_readable(con: sqlite3.Connection, query: str, last: int) -> int | None:

@@ -156,15 +156,21 @@ def write_rosbag1(flight: Flight, path: str | Path, topics: Mapping[str, str | N
 def write_rosbag2(flight: Flight, path: str | Path, storage: str = "sqlite3",
                   topics: Mapping[str, str | None] | None = None, *,
                   header_ns: Mapping[str, np.ndarray] | None = None,
-                  log_ns: Mapping[str, np.ndarray] | None = None) -> Path:
-    """Write a ROS 2 bag folder (rosbag2 v9) with ``storage`` "sqlite3" or "mcap"; definitions embedded."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
+                  log_ns: Mapping[str, np.ndarray] | None = None, compression: str | None = None) -> Path:
+    """Write a ROS 2 bag folder (rosbag2 v9) with ``storage`` "sqlite3" or "mcap"; definitions embedded.
+
+    ``compression`` "file" or "message" compresses with zstd (rosbag2's compression modes).
+    """
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
     p = Path(path)
     ts = _typestore(False)
     plugin = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}[storage]
     conns: dict[str, Any] = {}
-    with Writer(p, version=9, storage_plugin=plugin) as w:
+    w = Writer(p, version=9, storage_plugin=plugin)
+    if compression:
+        w.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
+    with w:
         for topic, msgtype, lt, msg in messages(flight, False, topics, header_ns, log_ns):
             if topic not in conns:
                 conns[topic] = w.add_connection(topic, msgtype, typestore=ts)

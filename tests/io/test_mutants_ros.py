@@ -1,10 +1,10 @@
 """Seeded mutation corpora of every ROS container: a one-line QlogError or a flight whose status is honest.
 
-For each container (ROS 1 bag plain and lz4, ROS 2 bag with a damaged .db3 or metadata.yaml, ROS 2 bag
-with mcap storage, plain MCAP) the 56 mutants of ``tests/mutations.py`` are imported. A returned flight
-must say ``complete`` only when nothing the file declares is missing (no lost, missing or tail bytes, and
-every message of the intact file read), and a truncated file is never ``complete`` unless the cut only
-removed bytes that declare nothing.
+For each container (ROS 1 bag plain and lz4; ROS 2 bag with a damaged .db3, message-compressed .db3 or
+metadata.yaml; ROS 2 bag with mcap storage; plain MCAP) the 56 mutants of ``tests/mutations.py`` are
+imported. A returned flight must say ``complete`` only when nothing the file declares is missing (no
+lost, missing or tail bytes, and every message of the intact file read), and a truncated file is never
+``complete`` unless the cut only removed bytes that declare nothing.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ NAMES = [f"{kind}-{seed}" for kind in KINDS for seed in range(PER_KIND)]
 STATUS = {"complete", "truncated", "malformed"}
 MESSAGES = 60 + 30 + 60
 """imu, odometry and motors messages of the fixture flight."""
-CASES = ["rosbag1-lz4", "rosbag1", "rosbag2-db3", "rosbag2-metadata", "rosbag2-mcap", "mcap"]
+CASES = ["rosbag1-lz4", "rosbag1", "rosbag2-db3", "rosbag2-metadata", "rosbag2-zstd", "rosbag2-mcap", "mcap"]
 
 
 class Corpus:
@@ -52,12 +52,14 @@ def corpora(tmp_path_factory) -> dict[str, Corpus]:
     plain = write_rosbag1(f, d / "plain.bag", chunk_size=1 << 13)
     b2 = write_rosbag2(f, d / "b2", storage="sqlite3")
     b2m = write_rosbag2(f, d / "b2m", storage="mcap")
+    b2z = write_rosbag2(f, d / "b2z", compression="message")
     mc = write_mcap(f, d / "f.mcap", chunk_size=1 << 13)
     return {
         "rosbag1-lz4": Corpus("rosbag1", bag1, bag1),
         "rosbag1": Corpus("rosbag1", plain, plain),
         "rosbag2-db3": Corpus("rosbag2", b2, next(b2.glob("*.db3"))),
         "rosbag2-metadata": Corpus("rosbag2", b2, b2 / "metadata.yaml"),
+        "rosbag2-zstd": Corpus("rosbag2", b2z, next(b2z.glob("*.db3"))),
         "rosbag2-mcap": Corpus("rosbag2", b2m, next(b2m.glob("*.mcap"))),
         "mcap": Corpus("mcap", mc, mc),
     }

@@ -379,6 +379,26 @@ def test_rosbag2_absent_split_file_is_truncated(tmp_path: Path) -> None:
     assert any(m["reason"].startswith("bag_1.db3: listed in metadata.yaml") for m in rep["missing_bytes"])
 
 
+@pytest.mark.parametrize("mode", ["message", "file"])
+def test_rosbag2_zstd_compressed_bags_are_read_and_recovered(tmp_path: Path, mode: str) -> None:
+    truth = small_flight(duration_s=4.0)
+    p = write_rosbag2(truth, tmp_path / "bag", compression=mode)
+    f = load(p, format="rosbag2")
+    assert_matches(f, truth)
+    assert f"zstd {mode} compression" in f.meta.report["layout"] and f.meta.report["status"] == "complete"
+    storage = next(x for x in p.iterdir() if x.name != "metadata.yaml")
+    data = storage.read_bytes()
+    storage.write_bytes(data[: len(data) * 3 // 4])
+    try:
+        f = load(p, format="rosbag2")
+    except QlogError as e:  # a file-compressed stream this small is one zstd block: nothing decompresses
+        assert mode == "file" and "\n" not in str(e)
+        return
+    rep = f.meta.report
+    assert rep["status"] in ("truncated", "malformed") and 0 < len(f.imu) < len(truth.imu)
+    assert np.all(np.isin(np.round(f.imu.t_s * 1e9), np.round(truth.imu.t_s * 1e9)))
+
+
 # real bags ------------------------------------------------------------------------------------
 
 
