@@ -203,12 +203,17 @@ class _Bag:
                     n_info += 1
                 else:
                     raise ReaderError(f"op {r.op} in the index")
-            except EOFError:
-                rep.truncated_tail_bytes = size - pos
-                break
             except _DAMAGE as e:
-                rep.lose(pos, size, f"bag index record unreadable ({type(e).__name__}); the index after it is "
-                                    f"lost")
+                if isinstance(e, EOFError) and self._starts_record(pos, (_OP_CONN, _OP_CHUNKINFO)):
+                    rep.truncated_tail_bytes = size - pos      # an index record cut off by the end of the file
+                elif pos == index_pos:               # nothing there is an index: the header's pointer is wrong
+                    rep.lose(len(MAGIC), data_start, f"bag header: index_pos {index_pos} points at no index "
+                                                     f"record ({type(e).__name__})")
+                    rep.notes.append(f"bag index unusable; scanned the records instead; {REINDEX_HINT}")
+                    return None
+                else:
+                    rep.lose(pos, size, f"bag index record unreadable ({type(e).__name__}); the index after it "
+                                        f"is lost")
                 break
             pos = r.end
         if conns < conn_count or n_info < chunk_count:
@@ -216,6 +221,8 @@ class _Bag:
                     f"{conns} and {n_info} were read")
             if pos >= size or rep.truncated_tail_bytes:
                 rep.miss(size, None, what)
+            elif rep.lost_bytes and rep.lost_bytes[-1]["start"] == pos:
+                rep.lost_bytes[-1]["reason"] += f"; {what}"
             else:
                 rep.lose(pos, size, what)
         else:
@@ -297,11 +304,16 @@ class _Bag:
             pos = r.end
 
     def _is_chunk(self, pos: int) -> bool:
+        return self._starts_record(pos, (_OP_CHUNK,))
+
+    def _starts_record(self, pos: int, ops: tuple[int, ...]) -> bool:
+        """Whether a record with one of ``ops`` starts at ``pos`` as far as the file goes (it may be cut)."""
         try:
             (hlen,) = struct.unpack_from("<I", self.mm, pos)
-            return b"op=\x05" in self.mm[pos + 4:min(pos + 4 + hlen, self.size)]
         except struct.error:
-            return False
+            return pos < self.size                 # too few bytes left to tell: take it as cut
+        head = self.mm[pos + 4:min(pos + 4 + hlen, self.size)]
+        return 0 < hlen < 1 << 16 and any(b"op=" + bytes([op]) in head for op in ops)
 
     def _conn_record(self, header: Any, body: bytes) -> None:
         try:
