@@ -270,6 +270,22 @@ def test_rosbag1_chunk_info_count_not_met_is_malformed_at_that_chunk(tmp_path: P
     assert lost["start"] == chunk_pos and "chunk info declares" in lost["reason"]
 
 
+def test_rosbag1_index_pos_pointing_into_the_data_is_header_damage(tmp_path: Path) -> None:
+    truth = small_flight()
+    p = write_rosbag1(truth, tmp_path / "f.bag", chunk_size=1 << 14)
+    data = bytearray(p.read_bytes())
+    i = data.index(b"index_pos=") + len(b"index_pos=")
+    struct.pack_into("<Q", data, i, 30_000)  # inside the first chunk's data
+    bad = tmp_path / "bad.bag"
+    bad.write_bytes(bytes(data))
+    f = load(bad, format="rosbag1")
+    assert_matches(f, truth)
+    rep = f.meta.report
+    assert rep["status"] == "malformed" and not rep["missing_bytes"] and "scanned without index" in rep["layout"]
+    (lost,) = rep["lost_bytes"]
+    assert lost["start"] == len(rosbag.MAGIC) and "points at no index record" in lost["reason"]
+
+
 def test_rosbag1_damaged_lz4_chunk_keeps_every_other_chunk(tmp_path: Path) -> None:
     truth = small_flight(duration_s=3.0)
     p = write_rosbag1(truth, tmp_path / "f.bag", compression="lz4", chunk_size=1 << 14)
