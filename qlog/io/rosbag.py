@@ -152,7 +152,7 @@ class _Bag:
                                      f"{h.get_uint32('conn_count')} connection(s) and an index at byte "
                                      f"{h.get_uint64('index_pos')}")
             except _DAMAGE:
-                pass
+                rep.miss(size, None, "the rest of the bag header record and everything it declares")
             return "rosbag v2.0, bag header cut off, 0 chunk(s)"
         except _DAMAGE:
             nxt = _next_chunk(self.mm, start + 1)

@@ -67,6 +67,7 @@ def corpora(tmp_path_factory) -> dict[str, Corpus]:
 
 def _install(c: Corpus, m: Mutant, root: Path) -> Path:
     """A copy of the container with the victim file replaced by the mutant; the path to load."""
+    root.mkdir(parents=True, exist_ok=True)
     if c.src.is_dir():
         dst = root / c.src.name
         shutil.copytree(c.src, dst)
@@ -115,3 +116,18 @@ def test_mutant(corpora, tmp_path: Path, case: str, name: str) -> None:
     if m.kind in ("truncate", "header_only") and not _cut_declares_nothing(c, m):
         assert rep["status"] != "complete", f"cut at byte {m.damaged[0]} of {len(c.data)} reported complete"
         assert rep["records_read"] <= c.intact["records_read"]
+
+
+@pytest.mark.parametrize("case", ["rosbag1", "rosbag2-db3", "rosbag2-mcap", "mcap"])
+def test_nothing_but_the_magic_is_never_complete(corpora, tmp_path: Path, case: str) -> None:
+    c = corpora[case]
+    magic = {"rosbag1": 13, "rosbag2-db3": 16}.get(case, 8)
+    for cut in (magic, magic + 1, 100):
+        m = Mutant(f"cut-{cut}", "truncate", c.data[:cut], (cut, len(c.data)))
+        path = _install(c, m, tmp_path / str(cut))
+        try:
+            rep = load(path, format=c.fmt).meta.report
+        except QlogError as e:
+            assert "\n" not in str(e)
+            continue
+        assert rep["status"] == "truncated" and rep["records_read"] == 0, cut
