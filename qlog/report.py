@@ -46,9 +46,10 @@ class ImportReport:
     """What an import read, kept and lost.
 
     status is ``complete`` (nothing lost), ``truncated`` (only the tail of the
-    file was lost: an incomplete last record, or ``truncated_reason`` says what
-    evidence shows the file ends early) or ``malformed`` (bytes inside the file
-    were lost).
+    file was lost: an incomplete last record, ``truncated_reason`` says what
+    evidence shows the file ends early, or ``missing_bytes`` lists ranges the
+    file declares (an index position, a stated size) that lie beyond its end)
+    or ``malformed`` (bytes inside the file were lost).
     """
 
     format: str = ""
@@ -62,6 +63,7 @@ class ImportReport:
     lost_bytes: list[dict[str, Any]] = field(default_factory=list)
     truncated_tail_bytes: int = 0
     truncated_reason: str = ""
+    missing_bytes: list[dict[str, Any]] = field(default_factory=list)
     conversions: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     streams: dict[str, StreamReport] = field(default_factory=dict)
@@ -77,6 +79,12 @@ class ImportReport:
         """Record the byte range [start, end) lost to corruption."""
         if end > start:
             self.lost_bytes.append({"start": int(start), "end": int(end), "reason": reason})
+
+    def miss(self, start: int, end: int | None, reason: str) -> None:
+        """Record the declared range [start, end) beyond the end of the file (end None: length unknown)."""
+        if end is None or end > start:
+            self.missing_bytes.append({"start": int(start), "end": None if end is None else int(end),
+                                       "reason": reason})
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -181,10 +189,13 @@ def finish_report(flight: Flight, rep: ImportReport, nominal_hz: dict[str, float
         issues.append(Issue("truncated", f"last {rep.truncated_tail_bytes} byte(s) form an incomplete record", "file"))
     if rep.truncated_reason:
         issues.append(Issue("truncated", rep.truncated_reason, "file"))
+    for gone in rep.missing_bytes:
+        span = f"bytes {gone['start']}..{gone['end']}" if gone["end"] is not None else f"bytes from {gone['start']}"
+        issues.append(Issue("truncated", f"{span} declared but missing: {gone['reason']}", "file"))
     for what, why in rep.unavailable.items():
         issues.append(Issue("unavailable", f"{what} unavailable because {why}", what))
     if rep.lost_bytes:
         rep.status = "malformed"
-    elif rep.truncated_tail_bytes or rep.truncated_reason:
+    elif rep.status != "malformed" and (rep.truncated_tail_bytes or rep.truncated_reason or rep.missing_bytes):
         rep.status = "truncated"
     return flight.with_meta(report=rep.to_dict(), issues=tuple(issues))

@@ -1,12 +1,16 @@
 """ROS 2 bags: a folder with ``metadata.yaml`` and sqlite3 (``.db3``) or MCAP storage files.
 
-sqlite3 storage: ``rosbags.rosbag2.Reader`` reads the metadata, topics and message
-definitions; the messages are then fetched in bulk, straight from the
-``messages`` table in row order, and decoded per topic by :mod:`qlog.io.cdr_fast`.
-MCAP storage: each file goes through :func:`qlog.io.mcap.read_into`, so a bag cut
+metadata.yaml is read and checked here (the keys of its version, their shapes,
+its message counts); sqlite3 storage is read by :mod:`qlog.io.rosbag2_sqlite`,
+MCAP storage file by file through :func:`qlog.io.mcap.read_into`, so a bag cut
 off mid-recording is recovered the same way as a plain MCAP file. A bare
 ``.db3`` file (no metadata.yaml) is read too. Bags without embedded definitions
 (metadata before v4) are decoded with the rosbags store of their ROS distro.
+
+Damage: an unreadable or incomplete metadata.yaml is reported and the storage
+files in the folder are read without it; a listed storage file that is absent is
+missing (status truncated). The message counts metadata.yaml declares (per
+topic, in total) are checked against what the storage holds.
 """
 
 from __future__ import annotations
@@ -15,22 +19,15 @@ import sqlite3
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..errors import FormatError
 from ..flight import Flight
 from ..report import ImportReport
 from . import ImportOptions
-from .cdr_fast import RawBatch
-from .ros_msgs import base_typestore, typestore_for
+from .rosbag2_sqlite import SQL_ERRORS, read_sqlite
 from .rosimport import TopicLog, one_line
 
 NAME = "rosbag2"
 SQLITE_MAGIC = b"SQLite format 3\x00"
-_SQL_ERRORS = (sqlite3.Error, UnicodeDecodeError, OverflowError, MemoryError)
-"""What sqlite raises on a damaged database (its error text can itself be undecodable)."""
-FETCH = 20_000
-"""Messages per sqlite query: bounds the raw bytes held at once."""
 
 
 def detect(path: Path) -> bool:
@@ -53,7 +50,7 @@ def detect(path: Path) -> bool:
             names = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         finally:
             con.close()
-    except _SQL_ERRORS:
+    except SQL_ERRORS:
         return False
     return {"messages", "topics"} <= names
 
@@ -63,47 +60,160 @@ def read(path: Path, options: ImportOptions) -> Flight:
     p = Path(path)
     rep = ImportReport(format=NAME)
     log = TopicLog(p, NAME, __name__, options, rep)
-    meta = _metadata(p) if p.is_dir() else {}
+    meta = _metadata_or_files(p, rep) if p.is_dir() else {}
     storage = meta.get("storage_identifier", "sqlite3")
     distro = _distro(meta)
+    found: dict[str, int] = {}
     if storage == "mcap":
         from .mcap import read_into
 
-        files = [p / Path(x).name for x in meta.get("relative_file_paths", [])]
-        missing = [str(x) for x in files if not x.is_file()]
-        if missing or not files:
-            raise FormatError(p, f"metadata.yaml lists storage files that are missing: "
-                                 f"{missing or 'none listed'}")
-        layouts = [read_into(f, log, rep, distro) for f in files]
+        files = _storage_files(p, meta, rep)
+        layouts = [read_into(f, log, rep, distro, found) for f in files]
         layout = (f"rosbag2 v{meta.get('version', '?')} mcap storage, {len(files)} file(s): "
                   + "; ".join(layouts))
     elif storage == "sqlite3":
-        layout = _read_sqlite(p, log, rep, distro, meta)
+        files = _storage_files(p, meta, rep)
+        counts = _counts(meta) if len(files) == 1 else {}
+        layout = read_sqlite(p, files, log, rep, distro, meta, counts, found)
     else:
         raise FormatError(p, f"storage plugin {storage!r} is not supported (expected sqlite3 or mcap)")
+    if meta.get("version") is not None:
+        _check_counts(p, meta, found, rep)
     return log.flight(layout, params={"ros_distro": distro, "rosbag2_version": meta.get("version")})
 
 
-def _metadata(p: Path) -> dict[str, Any]:
+def _storage_files(p: Path, meta: dict[str, Any], rep: ImportReport | None = None) -> list[Path]:
+    """The storage files metadata.yaml lists; absent ones (a split bag cut short) are reported to ``rep``."""
+    files = [p / Path(x).name for x in meta.get("relative_file_paths", [])] if p.is_dir() else [p]
+    there = [x for x in files if x.is_file()]
+    if not there or len(there) < len(files) and rep is None:
+        missing = [str(x) for x in files if not x.is_file()]
+        raise FormatError(p, f"metadata.yaml lists storage files that are missing: {missing or 'none listed'}")
+    for x in files:
+        if not x.is_file() and rep is not None:
+            rep.miss(0, None, f"{x.name}: listed in metadata.yaml, absent from the folder")
+    return there
+
+
+REQUIRED = {1: ("version", "storage_identifier", "relative_file_paths", "duration", "starting_time",
+                "message_count", "topics_with_message_count"),
+            3: ("compression_format", "compression_mode"), 5: ("files",), 6: ("custom_data",),
+            8: ("ros_distro",)}
+"""metadata.yaml keys by the version that introduced them (rosbag2's version history)."""
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _ns(key: str) -> Any:
+    return lambda d: isinstance(d, dict) and _is_int(d.get(key))
+
+
+def _topic_entry(x: Any) -> bool:
+    m = x.get("topic_metadata") if isinstance(x, dict) else None
+    return (isinstance(m, dict) and _is_int(x.get("message_count"))
+            and all(isinstance(m.get(k), str) for k in ("name", "type", "serialization_format")))
+
+
+def _file_entry(x: Any) -> bool:
+    return (isinstance(x, dict) and isinstance(x.get("path"), str) and _is_int(x.get("message_count"))
+            and _ns("nanoseconds")(x.get("duration")) and _ns("nanoseconds_since_epoch")(x.get("starting_time")))
+
+
+_SHAPES = {
+    "duration": _ns("nanoseconds"), "starting_time": _ns("nanoseconds_since_epoch"), "message_count": _is_int,
+    "topics_with_message_count": lambda v: isinstance(v, list) and all(map(_topic_entry, v)),
+    "compression_format": lambda v: isinstance(v, str), "compression_mode": lambda v: isinstance(v, str),
+    "files": lambda v: isinstance(v, list) and all(map(_file_entry, v)),
+    "custom_data": lambda v: v is None or isinstance(v, dict), "ros_distro": lambda v: isinstance(v, str),
+}
+"""What each metadata.yaml value must look like (rosbag2's metadata schema)."""
+
+
+def _metadata_or_files(p: Path, rep: ImportReport) -> dict[str, Any]:
+    """metadata.yaml, checked; if it is unusable, the storage files found in the folder (and a report)."""
+    where = p / "metadata.yaml"
+    try:
+        meta, problems = _metadata(p)
+    except FormatError as e:
+        files = sorted(p.glob("*.db3")) or sorted(p.glob("*.mcap"))
+        if not files:
+            raise
+        found = f"read the {len(files)} storage file(s) in the folder without it"
+        if where.is_file():
+            rep.lose(0, where.stat().st_size, f"metadata.yaml: {e.problem}; {found}")
+        else:
+            rep.status = "truncated"              # rosbag2 writes metadata.yaml when a recording is closed
+            rep.notes.append(f"no metadata.yaml (the recording was not closed); {found}")
+        return {"storage_identifier": "mcap" if files[0].suffix == ".mcap" else "sqlite3",
+                "relative_file_paths": [f.name for f in files]}
+    if problems:
+        rep.lose(0, where.stat().st_size, "metadata.yaml: " + "; ".join(problems))
+    return meta
+
+
+def _metadata(p: Path) -> tuple[dict[str, Any], list[str]]:
+    """The bag information of metadata.yaml and what is missing or inconsistent in it."""
     from ruamel.yaml import YAML, YAMLError
 
     where = p / "metadata.yaml"
     try:
         doc = YAML(typ="safe").load(where.read_text(encoding="utf-8"))
         info = doc["rosbag2_bagfile_information"]
-    except (OSError, UnicodeDecodeError, YAMLError, KeyError, TypeError) as e:
+    except (OSError, UnicodeDecodeError, YAMLError, KeyError, TypeError, ValueError, RecursionError) as e:
         raise FormatError(where, f"not a readable rosbag2 metadata file ({one_line(e)})") from e
     files = info.get("relative_file_paths", []) if isinstance(info, dict) else None
     if not (isinstance(info, dict) and isinstance(files, list) and all(isinstance(x, str) for x in files)):
         raise FormatError(where, "rosbag2_bagfile_information must be a mapping with a list of "
                                  "relative_file_paths")
-    try:
-        int(info.get("version", 9) or 9)
-    except (TypeError, ValueError) as e:
-        raise FormatError(where, f"version {info.get('version')!r} is not an integer") from e
+    version = info.get("version")
+    if not isinstance(version, int) or isinstance(version, bool) or not 1 <= version <= 99:
+        raise FormatError(where, f"version {version!r} is not a rosbag2 metadata version")
     if not isinstance(info.get("storage_identifier", "sqlite3"), str):
         raise FormatError(where, "storage_identifier is not a string")
-    return info
+    problems = []
+    need = [k for v, keys in REQUIRED.items() if version >= v for k in keys if k not in info]
+    if need:
+        problems.append(f"keys missing for version {version}: {', '.join(need)}")
+    bad = [k for k, ok in _SHAPES.items() if k in info and not ok(info[k])]
+    if bad:
+        problems.append(f"values of the wrong shape: {', '.join(bad)}")
+    topics = _counts(info)
+    total = info.get("message_count")
+    if isinstance(total, int) and "topics_with_message_count" in info and sum(topics.values()) != total:
+        problems.append(f"message_count {total} but the topics' counts sum to {sum(topics.values())}")
+    per_file = info.get("files")
+    if version >= 5 and isinstance(per_file, list) and len(per_file) != len(files):
+        problems.append(f"{len(files)} relative_file_paths but {len(per_file)} files entries")
+    return info, problems
+
+
+def _check_counts(p: Path, meta: dict[str, Any], found: dict[str, int], rep: ImportReport) -> None:
+    """Compare the message counts metadata.yaml declares with the messages in the storage files.
+
+    ``found`` holds per-topic counts of what was read (sqlite3: the decoded topics, plus ``""`` for the
+    table's row count; mcap: every topic).
+    """
+    declared = _counts(meta)
+    total = found.pop("", None)
+    pairs = [(t, n, found[t]) for t, n in declared.items() if t in found]
+    if total is not None and total >= 0 and isinstance(meta.get("message_count"), int):
+        pairs.append(("(all topics)", int(meta["message_count"]), total))
+    fewer = [f"{t}: {n} declared, {k} read" for t, n, k in pairs if k < n]
+    more = [f"{t}: {n} declared, {k} read" for t, n, k in pairs if k > n]
+    if not (fewer or more) or rep.lost_bytes or rep.missing_bytes:
+        if fewer or more:
+            rep.notes.append("metadata.yaml message counts not met (explained by the damage reported): "
+                             + "; ".join(fewer + more))
+        return
+    if fewer:                                    # the storage is whole by its own account: damage inside
+        rep.status = "malformed"
+        rep.notes.append(f"metadata.yaml declares more messages than the storage holds, which is whole by its "
+                         f"own header ({'; '.join(fewer)}): rows lost inside it, or a wrong metadata.yaml")
+    if more:
+        rep.lose(0, (p / "metadata.yaml").stat().st_size, f"metadata.yaml declares fewer messages than the "
+                                                          f"storage holds ({'; '.join(more)})")
 
 
 def _distro(meta: dict[str, Any]) -> str:
@@ -112,164 +222,13 @@ def _distro(meta: dict[str, Any]) -> str:
     return "foxy" if int(meta.get("version", 9) or 9) <= 4 else "humble"
 
 
-def _read_sqlite(p: Path, log: TopicLog, rep: ImportReport, distro: str, meta: dict[str, Any]) -> str:
-    mode = str(meta.get("compression_mode") or "").lower()
-    if mode not in ("", "none"):
-        return _read_with_rosbags(p, log, rep, distro, meta, mode)
-    files = [p / Path(x).name for x in meta.get("relative_file_paths", [])] if p.is_dir() else [p]
-    missing = [str(x) for x in files if not x.is_file()]
-    if missing or not files:
-        raise FormatError(p, f"metadata.yaml lists storage files that are missing: "
-                             f"{missing or 'none listed'}")
-    counts = _counts(meta) if len(files) == 1 else {}
-    for f in files:
-        _read_db(f, log, rep, distro, counts)
-    return f"rosbag2 v{meta.get('version', '?')} sqlite3 storage, {len(files)} file(s)"
-
-
-def _read_with_rosbags(p: Path, log: TopicLog, rep: ImportReport, distro: str, meta: dict[str, Any],
-                       mode: str) -> str:
-    """Compressed bags: rosbags' reader decompresses (file or per message); messages batched from its loop."""
-    from rosbags.rosbag2 import Reader
-    from rosbags.rosbag2.errors import ReaderError
-
-    try:
-        reader = Reader(p)
-        reader.open()
-    except (ReaderError, OSError, ValueError, KeyError, TypeError) as e:
-        raise FormatError(p, f"rosbag2 storage unreadable: {one_line(e)}") from e
-    try:
-        conns = {}
-        for c in reader.connections:
-            ts = _typestore(c.msgtype, c.msgdef.data, c.msgdef.format.name, distro)
-            if log.declare(c.topic, c.msgtype) and _known(ts, c.topic, c.msgtype, rep, distro):
-                conns[c.id] = (c, ts)
-        rep.records_read += int(reader.message_count)
-        pending: dict[int, tuple[list[bytes], list[int]]] = {}
-        try:
-            for c, t, raw in reader.messages([c for c, _ in conns.values()]):
-                raws, times = pending.setdefault(c.id, ([], []))
-                raws.append(raw)
-                times.append(t)
-                if len(raws) >= FETCH:
-                    log.add(c.topic, RawBatch.from_messages(raws, times), conns[c.id][1])
-                    pending[c.id] = ([], [])
-        except (ReaderError, OSError, ValueError) as e:
-            rep.status = "malformed"
-            rep.notes.append(f"{p}: reading stopped early ({one_line(e)}); kept what was read")
-        for cid, (raws, times) in pending.items():
-            if raws:
-                log.add(conns[cid][0].topic, RawBatch.from_messages(raws, times), conns[cid][1])
-    finally:
-        reader.close()
-    return f"rosbag2 v{meta.get('version', '?')} sqlite3 storage, {mode} compression (read through rosbags)"
-
-
-def _typestore(msgtype: str, text: str, fmt: str, distro: str) -> Any:
-    if not text:
-        return base_typestore(distro)
-    return typestore_for(msgtype, text, "idl" if fmt.upper().endswith("IDL") else "msg", distro)
-
-
-def _known(ts: Any, topic: str, msgtype: str, rep: ImportReport, distro: str) -> bool:
-    if msgtype in ts.fielddefs:
-        return True
-    rep.notes.append(f"{topic}: no definition of {msgtype} in the bag or the {distro} store; topic ignored")
-    return False
-
-
 def _counts(meta: dict[str, Any]) -> dict[str, int]:
-    """Message count per topic from metadata.yaml (a hint for preallocation; never trusted further)."""
+    """Message count per topic from metadata.yaml: declarations to check, and preallocation hints."""
     out: dict[str, int] = {}
-    for x in meta.get("topics_with_message_count") or []:
+    entries = meta.get("topics_with_message_count")
+    for x in entries if isinstance(entries, list) else []:
         try:
             out[str(x["topic_metadata"]["name"])] = int(x["message_count"])
         except (KeyError, TypeError, ValueError):
             continue
     return out
-
-
-def _read_db(path: Path, log: TopicLog, rep: ImportReport, distro: str, counts: dict[str, int]) -> None:
-    """One .db3 file: its topics and definitions, then the wanted messages in row order, in bulk."""
-    try:
-        con = sqlite3.connect(f"file:{path}?immutable=1", uri=True)
-    except _SQL_ERRORS as e:
-        raise FormatError(path, f"sqlite database unreadable ({one_line(e)})") from e
-    con.text_factory = lambda b: b.decode("utf-8", errors="replace")
-    try:
-        try:
-            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-            if not {"messages", "topics"} <= tables:
-                raise FormatError(path, f"not a rosbag2 database: tables {sorted(tables)}, expected messages "
-                                        f"and topics")
-            defs = {}
-            if "message_definitions" in tables:
-                defs = {r[0]: (r[1], r[2]) for r in con.execute(
-                    "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions")}
-            topic_rows = con.execute("SELECT id, name, type, serialization_format FROM topics "
-                                     "ORDER BY id").fetchall()
-            (total,) = con.execute("SELECT COUNT(*) FROM messages").fetchone()
-        except _SQL_ERRORS as e:
-            raise FormatError(path, f"sqlite database unreadable ({one_line(e)})") from e
-        rep.records_read += int(total)
-        topics: dict[int, tuple[str, Any]] = {}
-        for tid, name, msgtype, ser in topic_rows:
-            wanted = log.declare(name, msgtype, counts.get(name))
-            if ser != "cdr":
-                rep.notes.append(f"{name}: serialization {ser!r} is not CDR; topic ignored")
-                continue
-            enc, text = defs.get(msgtype, ("", ""))
-            ts = _typestore(msgtype, text or "", enc or "", distro)
-            if wanted and _known(ts, name, msgtype, rep, distro):
-                topics[int(tid)] = (name, ts)
-        if topics:
-            _read_messages(con, path, topics, log, rep)
-    finally:
-        con.close()
-
-
-_BULK = ("SELECT CAST(group_concat(data, x'') AS BLOB), group_concat(length(data)), group_concat(timestamp), "
-         "{tids}, max(id), count(*) FROM (SELECT id, topic_id, timestamp, data FROM messages "
-         "WHERE id > ? AND topic_id IN ({ids}) ORDER BY id LIMIT {n})")
-"""One query per FETCH messages; the subquery's ORDER BY id fixes the order every aggregate sees."""
-
-
-def _read_messages(con: sqlite3.Connection, path: Path, topics: dict[int, tuple[str, Any]], log: TopicLog,
-                   rep: ImportReport) -> None:
-    """Fetch FETCH rows per query, concatenated by sqlite itself (no Python object per message)."""
-    single = len(topics) == 1
-    query = _BULK.format(tids="min(topic_id)" if single else "group_concat(topic_id)",
-                         ids=",".join(str(i) for i in topics), n=FETCH)
-    last, read = -1, 0
-    while True:
-        try:
-            data, lens, stamps, tids, last_id, count = con.execute(query, (last,)).fetchone()
-        except _SQL_ERRORS as e:
-            rep.status = "malformed"
-            rep.notes.append(f"{path}: sqlite read failed after {read} messages ({one_line(e)}); "
-                             f"kept what was read")
-            return
-        if not count:
-            return
-        size = _ints(lens)
-        if not isinstance(data, bytes) or int(size.sum()) != len(data) or size.size != count:
-            raise FormatError(path, "messages table holds non-blob data; not a rosbag2 database")
-        start = np.zeros(size.size, np.int64)
-        np.cumsum(size[:-1], out=start[1:])
-        buf = np.frombuffer(data, np.uint8)
-        t = _ints(stamps)
-        tid = np.full(size.size, int(tids), np.int64) if single else _ints(tids)
-        groups = [int(tid[0])] if single or np.all(tid == tid[0]) else np.unique(tid).tolist()
-        for i in groups:
-            sel = slice(None) if len(groups) == 1 else tid == i
-            name, ts = topics[i]
-            log.add(name, RawBatch(buf, start[sel], size[sel], t[sel]), ts, cdr=True)
-        last = int(last_id)
-        read += int(count)
-
-
-def _ints(text: str | int) -> np.ndarray:
-    """The integers of a group_concat result ("1,2,3")."""
-    if isinstance(text, int):
-        return np.array([text], np.int64)
-    return np.fromstring(text, dtype=np.int64, sep=",") if text else np.zeros(0, np.int64)
