@@ -310,6 +310,9 @@ class TopicLog:
                     f"{lost[0]['end']}: {lost[0]['reason']})")
         elif self.report.truncated_tail_bytes:
             why += f"; the file is truncated ({self.report.truncated_tail_bytes} tail bytes unreadable)"
+        gone = self.report.missing_bytes
+        if gone:
+            why += f"; the file is cut: bytes from {gone[0]['start']} declared but missing ({gone[0]['reason']})"
         return (f"{self.path}: nothing to import: {why}; {topics_text(self.topics)}; map a topic with "
                 f"--map STREAM=TOPIC (types qlog reads: {', '.join(_known_short())})")
 

@@ -14,7 +14,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ros_fixtures import assert_matches, small_flight
 
-from qlog.errors import FormatError, QlogError
+from qlog.errors import FormatError, MissingDataError, QlogError
 from qlog.io import ImportOptions, detect, load, rosbag, rosbag2
 from qlog.sim.ros_writers import write_rosbag1, write_rosbag2
 
@@ -225,19 +225,18 @@ def test_rosbag1_cut_to_4_kb_is_truncated_with_what_the_header_declares(tmp_path
     assert chunks >= 2 and load(p, format="rosbag1").meta.report["layout"].startswith(
         f"rosbag v2.0, indexed, {chunks} chunk(s)")
     cut = tmp_path / "cut.bag"
-    cut.write_bytes(data[:4096])  # inside the bag header's padding
-    rep = load(cut, format="rosbag1").meta.report
-    assert rep["status"] == "truncated" and rep["records_read"] == 0
-    (gone,) = rep["missing_bytes"]
-    assert gone["start"] == 4096 and f"declares {chunks} chunk(s)" in gone["reason"]
+    cut.write_bytes(data[:4096])  # inside the bag header's padding: not one message survives
+    with pytest.raises(MissingDataError) as e:
+        load(cut, format="rosbag1")
+    msg = str(e.value)
+    assert "\n" not in msg and "nothing to import" in msg
+    assert "bytes from 4096 declared but missing" in msg and f"declares {chunks} chunk(s)" in msg
     header_end = _records(data, len(rosbag.MAGIC))[0][3]
     cut.write_bytes(data[:header_end])  # the whole bag header, nothing else
-    f = load(cut, format="rosbag1")
-    rep = f.meta.report
-    assert rep["status"] == "truncated" and rep["truncated_tail_bytes"] == 0
-    assert rep["missing_bytes"][0]["start"] == header_end and f"byte {_cut_index(p)}" in rep["missing_bytes"][0][
-        "reason"]
-    assert any(i.kind == "truncated" and "declared but missing" in i.message for i in f.meta.issues)
+    with pytest.raises(MissingDataError) as e:
+        load(cut, format="rosbag1")
+    msg = str(e.value)
+    assert f"bytes from {header_end} declared but missing" in msg and f"byte {_cut_index(p)}" in msg
 
 
 def test_rosbag1_cut_inside_the_index_keeps_every_message_but_is_truncated(tmp_path: Path) -> None:
