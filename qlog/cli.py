@@ -1,13 +1,16 @@
 """The ``qlog`` command line: parse, make one library call, render text or ``--json``.
 
-Exit codes: 0 success, 1 bad data (one line on stderr), 2 bad usage.
+Exit codes: 0 success, 1 bad data (one line on stderr), 2 bad usage (including an output path that
+cannot be written), 3 internal error (one line; ``--debug`` shows the traceback), 130 interrupted.
 ``--json`` puts machine-readable results on stdout; human summaries go to stderr.
 """
 
 from __future__ import annotations
 
 import functools
+import io
 import json
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -37,22 +40,55 @@ EXAMPLES = {
 
 
 class _Group(click.Group):
-    """Catches QlogError in exactly one place: one line, exit 1 (traceback with --debug)."""
+    """The one place errors become exit codes: nothing reaches a user as a traceback without --debug.
+
+    ``QlogError``: ``qlog: error: MESSAGE``, exit ``e.exit_code`` (1 bad data, 2 an unwritable output).
+    Click's usage errors keep their exit 2. Anything else is a bug: one line naming the exception, exit 3.
+    """
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        # remembered before parsing, so a failure before the command runs still honours a command's --debug
+        ctx.meta["qlog.debug_arg"] = "--debug" in args
+        return super().parse_args(ctx, args)
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
+        except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
+            raise  # click's own: usage errors (exit 2) and ctx.exit()
         except QlogError as e:
             if _debug_requested(ctx):
                 raise
-            click.echo(f"qlog: error: {e}", err=True)
+            click.echo(f"qlog: error: {_one_line(e)}", err=True)
+            ctx.exit(e.exit_code)
+        except BrokenPipeError:
+            _silence_stdout()
             ctx.exit(1)
-        except (BrokenPipeError, KeyboardInterrupt):
-            ctx.exit(1)
+        except KeyboardInterrupt:
+            ctx.exit(130)
+        except Exception as e:
+            if _debug_requested(ctx):
+                raise
+            click.echo(f"qlog: internal error: {type(e).__name__}: {_one_line(e)} "
+                       "(rerun with --debug for the traceback)", err=True)
+            ctx.exit(3)
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split()) or "(no message)"
+
+
+def _silence_stdout() -> None:
+    """After a closed pipe (``qlog info --json | head``), keep Python's exit-time flush quiet."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, io.UnsupportedOperation):
+        pass
 
 
 def _debug_requested(ctx: click.Context) -> bool:
-    return bool(ctx.obj and ctx.obj.get("debug")) or "--debug" in sys.argv
+    return bool(ctx.obj and ctx.obj.get("debug")) or bool(ctx.meta.get("qlog.debug_arg"))
 
 
 def _emit(ctx: click.Context, result: Any, text: Callable[[Any], str], as_json: bool) -> None:
@@ -179,7 +215,7 @@ def info_cmd(src: Path, vehicle: Path | None, gyro_scale: float | None, accel_sc
         else:
             click.echo(info_text(r), err=True)
     if failed:
-        sys.exit(1)
+        click.get_current_context().exit(1)
 
 
 @main.command("simulate", epilog=f"\b\nExample:\n  {EXAMPLES['simulate']}")

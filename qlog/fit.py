@@ -39,6 +39,7 @@ import numpy as np
 from . import fit_report as rep
 from .dynamics.target_sources import hold_last
 from .dynamics.targets import Targets, build_targets
+from .errors import MissingDataError
 from .flight import Flight
 from .models import BayesianLinearRegression, FeatureSpec, SparseSpectrumGP
 from .observers import replay_observer
@@ -127,6 +128,23 @@ def split_masks(t_s: np.ndarray, holdout: float, mode: str = "last", block_s: fl
     return ~hold & (near > guard_s), hold
 
 
+_MIN_TRAIN = 10
+
+
+def _require_samples(flight: Flight, name: str) -> None:
+    """A fit smooths and differentiates each stream: a flight of a handful of samples has no target.
+    Rotors that never spin did not fly: the "disturbance" would be the ground holding the vehicle up."""
+    longest = max((len(s.t_s) for s in flight.streams.values()), default=0)
+    if longest < 2 * _MIN_TRAIN:
+        raise MissingDataError(f"flight {name} has at most {longest} samples per stream; "
+                               f"a fit needs >= {2 * _MIN_TRAIN}")
+    motors = flight.get("motors")
+    rpm = getattr(motors, "rpm", None)
+    if rpm is not None and rpm.size and not np.any(rpm > 0):
+        raise MissingDataError(f"flight {name}: the rotors never spin (motors rpm is zero throughout); "
+                               "nothing flew to fit a model on")
+
+
 def _make_model(model: str, n_features: int, optimize: bool, seed: int, options: Mapping[str, Any],
                 features: Sequence[str]) -> Any:
     if model == "linear":
@@ -200,7 +218,13 @@ def fit_flights(flights: Flight | Sequence[Flight], vehicle: Vehicle | None = No
     if not flights:
         raise ValueError("fit_flights needs at least one flight")
     topts = dict(target_options or {})
+    for i, f in enumerate(flights):
+        _require_samples(f, f.meta.name or f"flight{i}")
     Ts = [build_targets(f, vehicle, target, **topts) for f in flights]
+    for i, T in enumerate(Ts):
+        if T.n == 0:
+            raise MissingDataError(f"flight {T.name or f'flight{i}'}: no usable {target} target samples "
+                                   f"({T.method.get('samples', 'none selected')})")
     spec = FeatureSpec(tuple(features), n_rotors=_n_rotors(flights, vehicle))
     Xs = [T.features(spec) for T in Ts]
     names = [T.name or f"flight{i}" for i, T in enumerate(Ts)]
@@ -220,8 +244,14 @@ def fit_flights(flights: Flight | Sequence[Flight], vehicle: Vehicle | None = No
     train_X = [X[m[0]] for X, m in zip(Xs, masks)]
     train_y = [T.y[m[0]] for T, m in zip(Ts, masks)]
     Xtr = np.vstack(train_X)
-    if Xtr.shape[0] < 10:
-        raise ValueError(f"only {Xtr.shape[0]} training samples; shorten the hold-out")
+    if Xtr.shape[0] < _MIN_TRAIN:
+        usable = sum(T.n for T in Ts)
+        if usable < 2 * _MIN_TRAIN:
+            raise MissingDataError(f"only {usable} usable {target} target samples in "
+                                   f"{', '.join(names)}; a fit needs >= {2 * _MIN_TRAIN}")
+        raise MissingDataError(f"only {Xtr.shape[0]} of the {usable} usable {target} target samples are left "
+                               f"for training after the hold-out (and its {guard_s} s guard); a fit needs "
+                               f">= {_MIN_TRAIN}: use a longer flight or a shorter hold-out")
     mdl = _make_model(model, n_features, optimize, seed, dict(model_options or {}), features)
     if model == "ssgpr":
         if optimize:

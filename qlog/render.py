@@ -57,7 +57,8 @@ def spectrogram_text(d: dict[str, Any]) -> str:
     if d.get("rpm_estimate"):
         lines.append(f"  {d['rpm_estimate']}")
     if not li["available"]:
-        lines.append(f"  rotor lines unavailable because {li['unavailable']}")
+        reason = str(li["unavailable"]).removeprefix("unavailable because ")
+        lines.append(f"  rotor lines unavailable because {reason}")
     else:
         lines.append(f"  rotor lines from {li['motors']} ({li['source']}), {li['n_motors']} motors x "
                      f"{li['harmonics']} harmonics")

@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from .errors import MissingDataError
 from .flight import Flight
 from .signal.spectrogram import compute_spectrogram, score_spectrogram
 
@@ -107,6 +108,7 @@ def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px
     from .export import exporter
     from .signal.notch_eval import notch_report
 
+    _require_vibration(flight)
     flight = with_rotor_speeds(flight)
     motors = pick_motors(flight)
     if motors != "motors":
@@ -119,6 +121,9 @@ def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px
     if export is not None:
         if out is None:
             raise ValueError("--export needs -o OUT")
+        if not any(r and r > 0 for r in report["settings"].get("median_rpm") or []):
+            raise MissingDataError(f"{source or 'the flight'}: no rotor spins in the analysed window, so there is "
+                                   f"no rotor frequency to export {export} notch settings for")
         settings = notch_settings_from_report(report, source)
         name = "notch_c" if export == "c" else ("notch_json" if export == "json" else export)
         files = exporter(name).export(settings, out, target=name)
@@ -126,6 +131,27 @@ def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px
     if rerun is not None:
         report["rerun"] = _log_notch_rerun(flight, report, rerun, recording_id)
     return report
+
+
+def _require_vibration(flight: Flight, stream: str = "imu") -> None:
+    """Refuse a notch design from an IMU that never moves: there is no vibration to remove or to measure.
+
+    The gyro decides when it is logged (the firmware notches filter the gyro); else the accelerometer.
+    """
+    import numpy as np
+
+    imu = flight.get(stream)
+    if imu is None:
+        return  # notch_report names the missing stream
+    for fld, label in (("gyro_b_rad_s", "gyro"), ("accel_b_m_s2", "accelerometer")):
+        a = getattr(imu, fld, None)
+        if a is None or len(a) < 2:
+            continue  # too short to say: notch_report counts the samples
+        if np.any(np.ptp(a, axis=0) > 0):
+            return
+        what = "zero" if not np.any(a) else "constant"
+        raise MissingDataError(f"the {label} of stream {stream!r} is {what} throughout "
+                               f"({len(a)} samples): no vibration to design a notch from")
 
 
 def _log_notch_rerun(flight: Flight, report: dict[str, Any], path: str | Path, recording_id: str | None) -> str:

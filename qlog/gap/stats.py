@@ -21,9 +21,11 @@ def autocorrelation(x: np.ndarray, max_lag: int | None = None) -> np.ndarray:
     v = np.asarray(x, dtype=float)
     v = v - v.mean()
     n = v.size
-    if n < 2 or not np.any(v):
+    if n < 2:
         return np.array([1.0])
     m = n - 1 if max_lag is None else min(int(max_lag), n - 1)
+    if not np.any(v):  # a constant series: no correlation between lags (rho_k = 0, k > 0)
+        return np.concatenate([[1.0], np.zeros(max(m, 0))])
     nfft = 1 << math.ceil(math.log2(2 * n))
     f = np.fft.rfft(v, nfft)
     ac = np.fft.irfft(f * np.conj(f), nfft)[: m + 1]

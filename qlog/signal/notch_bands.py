@@ -100,7 +100,12 @@ class BandPower:
 
 
 def complementary_variance(w: float, sigma1_sq: float, sigma2_sq: float) -> float:
-    """Predicted steady-state variance of the complementary filter at weight w, thesis (A.17)."""
+    """Predicted steady-state variance of the complementary filter at weight w, thesis (A.17).
+
+    At w = 0 (gyro only) the integrated gyro noise grows without bound unless the gyro is noiseless.
+    """
+    if w <= 0:
+        return 0.0 if sigma2_sq <= 0 else math.inf
     return (w * w * sigma1_sq + (1 - w) ** 2 * sigma2_sq) / (w * (2 - w))
 
 
@@ -117,10 +122,13 @@ def complementary_table(stages: dict[str, tuple[np.ndarray, np.ndarray]], fs_hz:
     Variances are the mean over the three axes (the thesis analyses one decoupled axis);
     |a| is the mean accelerometer norm of the first stage. Also gives each stage's predicted
     variance at every other stage's optimal weight (the thesis's 6.02e-7 comparison).
+    Empty when the accelerometer reads zero throughout (no gravity direction to fuse).
     """
     dt = 1.0 / fs_hz
     first = next(iter(stages.values()))
     a_norm_sq = float(np.mean(np.linalg.norm(first[0], axis=1))) ** 2
+    if not a_norm_sq > 0 or not math.isfinite(a_norm_sq):
+        return {}
     sig = {k: (float(np.mean(np.var(a, axis=0))) / a_norm_sq, dt * dt * float(np.mean(np.var(g, axis=0))))
            for k, (a, g) in stages.items()}
     w = {k: complementary_weight(*s) for k, s in sig.items()}
