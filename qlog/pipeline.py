@@ -10,7 +10,7 @@ from typing import Any
 
 from .errors import QlogError, UnknownFormatError
 from .flight import Flight
-from .io import detect, load
+from .io import FORMATS, detect, load
 from .io.store import save_flight
 from .progress import terminal_progress
 from .summary import describe
@@ -81,15 +81,20 @@ def info_many(src: str | Path, **options: Any) -> list[dict[str, Any]]:
 
     A file no importer recognises is listed with status "skipped"; a recognised file that cannot be
     read at all is listed with status "error" and its one-line reason.
+
+    Raises
+    ------
+    QlogError
+        ``src`` itself is not a log (a device, a FIFO, an empty or unreadable file), or it is a folder
+        with no log below it.
     """
     p = Path(src)
-    if p.is_file():
-        return [info_one(p, **options)]
     try:
         detect(p)
         return [info_one(p, **options)]
     except UnknownFormatError:
-        pass
+        if not p.is_dir():
+            raise
     out = []
     for c in _candidates(p):
         try:
@@ -101,6 +106,11 @@ def info_many(src: str | Path, **options: Any) -> list[dict[str, Any]]:
             out.append(info_one(c, **options))
         except QlogError as e:
             out.append({"path": str(c), "status": "error", "reason": str(e)})
+    if not out:
+        raise UnknownFormatError(f"{p}: no flight log in this folder (it holds no files)")
+    if all(r["status"] == "skipped" for r in out):
+        raise UnknownFormatError(f"{p}: no flight log in this folder ({len(out)} file(s), none recognised "
+                                 f"as {', '.join(FORMATS)}; e.g. {out[0]['path']})")
     return out
 
 

@@ -22,6 +22,7 @@ Format (all SI, body frame FLU)::
 from __future__ import annotations
 
 import math
+import stat
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -139,30 +140,76 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
+_MAX_VEHICLE_BYTES = 1 << 20  # a vehicle.toml is a few hundred bytes; anything this big is not one
+
+
 def load_vehicle(path: str | Path) -> Vehicle:
     """Read and validate a vehicle.toml.
 
     Raises
     ------
     VehicleError
-        Naming the file and key for a missing key, a wrong shape or a non-physical value.
+        Naming the file and key for a missing key, a wrong type or shape or a non-physical value; or
+        a file that is not UTF-8 TOML text (binary, UTF-16, a device or FIFO, too large).
     """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):
+            what = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file (a device, FIFO or socket)"
+            raise VehicleError(f"{p}: cannot read vehicle file: expected a TOML text file, found {what}")
+        if st.st_size > _MAX_VEHICLE_BYTES:
+            raise VehicleError(f"{p}: not a vehicle file: expected a small TOML text file, "
+                               f"found {st.st_size} bytes")
+        raw = p.read_bytes()
     except OSError as e:
         raise VehicleError(f"{p}: cannot read vehicle file ({e.strerror or e})") from e
+    text = _decode(p, raw)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise VehicleError(f"{p}: not valid TOML ({e})") from e
+        raise VehicleError(f"{p}: not valid TOML ({' '.join(str(e).split())})") from e
     return vehicle_from_dict(data, source=str(p))
+
+
+def _decode(p: Path, raw: bytes) -> str:
+    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise VehicleError(f"{p}: vehicle file is UTF-16 text; expected UTF-8 (save it as UTF-8)")
+    if b"\x00" in raw:
+        raise VehicleError(f"{p}: not a vehicle file: expected UTF-8 TOML text, found binary data "
+                           f"(a NUL byte at byte {raw.index(0)})")
+    try:
+        return raw.decode("utf-8").removeprefix("\ufeff")
+    except UnicodeDecodeError as e:
+        raise VehicleError(f"{p}: not a vehicle file: expected UTF-8 TOML text, found byte "
+                           f"0x{raw[e.start]:02x} at byte {e.start}") from None
+
+
+def _found(value: Any) -> str:
+    """What a value is, for a message: its TOML type and a short repr."""
+    kind = {bool: "a boolean", str: "a string", int: "a number", float: "a number", list: "a list",
+            dict: "a table"}.get(type(value), f"a {type(value).__name__}")
+    text = repr(value)
+    return f"{kind} {text if len(text) <= 60 else text[:57] + '...'}"
+
+
+def _numbers_only(value: Any) -> bool:
+    """True for a number or a (nested) list of numbers; booleans and strings are not numbers."""
+    if isinstance(value, list):
+        return all(_numbers_only(v) for v in value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def vehicle_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Vehicle:
     """Validate a parsed vehicle mapping (the TOML structure) into a :class:`Vehicle`."""
-    def get(section: str, key: str, required: bool = True, default: Any = None) -> Any:
+    def table(section: str) -> Mapping[str, Any] | None:
         sec = data.get(section)
+        if sec is not None and not isinstance(sec, Mapping):
+            raise VehicleError(f"{source}: [{section}] must be a table of keys, found {_found(sec)}")
+        return sec
+
+    def get(section: str, key: str, required: bool = True, default: Any = None) -> Any:
+        sec = table(section)
         if sec is None or key not in sec:
             if required:
                 raise VehicleError(f"{source}: missing key [{section}] {key}")
@@ -170,22 +217,29 @@ def vehicle_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Vehicl
         return sec[key]
 
     def arr(section: str, key: str, value: Any, shape_ok, expected: str) -> np.ndarray:
+        if not _numbers_only(value):
+            raise VehicleError(f"{source}: [{section}] {key} must be {expected}, found {_found(value)}")
         try:
             a = np.asarray(value, dtype=float)
-        except (TypeError, ValueError) as e:
-            raise VehicleError(f"{source}: [{section}] {key} must be {expected}, got {value!r}") from e
+        except (TypeError, ValueError) as e:  # ragged nesting
+            raise VehicleError(f"{source}: [{section}] {key} must be {expected}, found {_found(value)}") from e
         if not shape_ok(a.shape):
-            raise VehicleError(f"{source}: [{section}] {key} must be {expected}, got shape {list(a.shape)}")
+            raise VehicleError(f"{source}: [{section}] {key} must be {expected}, found {_found(value)} "
+                               f"(shape {list(a.shape)})")
         if not np.all(np.isfinite(a)):
-            raise VehicleError(f"{source}: [{section}] {key} has non-finite values")
+            raise VehicleError(f"{source}: [{section}] {key} must be finite numbers, found {_found(value)}")
         return a
 
     def scalar(section: str, key: str, value: Any) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise VehicleError(f"{source}: [{section}] {key} must be a finite number, got {value!r}")
+            raise VehicleError(f"{source}: [{section}] {key} must be a finite number, found {_found(value)}")
         return float(value)
 
-    name = str(get("vehicle", "name", required=False, default=Path(source).stem))
+    for section in ("vehicle", "rotors", "imu"):
+        table(section)
+    name = get("vehicle", "name", required=False, default=Path(source).stem)
+    if not isinstance(name, str):
+        raise VehicleError(f"{source}: [vehicle] name must be a string, found {_found(name)}")
     mass = scalar("vehicle", "mass", get("vehicle", "mass"))
     if mass <= 0:
         raise VehicleError(f"{source}: [vehicle] mass must be > 0 kg, got {mass}")
@@ -194,7 +248,7 @@ def vehicle_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Vehicl
     if inertia.shape == (3,):
         inertia = np.diag(inertia)
     if not np.allclose(inertia, inertia.T, rtol=1e-9, atol=1e-12):
-        raise VehicleError(f"{source}: [vehicle] inertia must be symmetric")
+        raise VehicleError(f"{source}: [vehicle] inertia must be symmetric, found {inertia.tolist()}")
     eig = np.linalg.eigvalsh(inertia)
     if np.any(eig <= 0):
         raise VehicleError(f"{source}: [vehicle] inertia must be positive definite, eigenvalues {eig.tolist()}")
@@ -225,11 +279,16 @@ def vehicle_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Vehicl
         scales[key] = v
     effects = data.get("effects", {}) or {}
     if not isinstance(effects, Mapping):
-        raise VehicleError(f"{source}: [effects] must be a table of effect tables")
+        raise VehicleError(f"{source}: [effects] must be a table of effect tables, found {_found(effects)}")
     from .effects import validate_effect
 
     checked = {}
     for ename, params in effects.items():
+        if isinstance(params, Mapping):
+            bad = next((k for k, v in params.items() if not _numbers_only(v)), None)
+            if bad is not None:
+                raise VehicleError(f"{source}: [effects.{ename}] {bad} must be a number or a list of numbers, "
+                                   f"found {_found(params[bad])}")
         try:
             checked[ename] = validate_effect(ename, params)
         except ValueError as e:

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import os
+import stat
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,15 +65,12 @@ def detect(path: str | Path) -> str:
     Raises
     ------
     FormatError
-        The path does not exist or is empty.
+        The path does not exist, is empty, unreadable, or not a regular file or folder (:func:`check_source`).
     UnknownFormatError
         No registered format recognises it.
     """
     p = Path(path)
-    if not p.exists():
-        raise FormatError(p, "no such file or directory")
-    if p.is_file() and p.stat().st_size == 0:
-        raise FormatError(p, "file is empty")
+    check_source(p)
     for name in FORMATS:
         try:
             mod = format_module(name)
@@ -84,6 +83,43 @@ def detect(path: str | Path) -> str:
         if found:
             return name
     raise UnknownFormatError(f"{p}: not a recognised flight log (tried {', '.join(FORMATS)})")
+
+
+_SPECIAL = ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+            (stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISSOCK, "a socket"))
+
+
+def check_source(path: str | Path) -> None:
+    """Refuse, before anything opens it, a source that is not a readable regular file or folder.
+
+    A FIFO or ``/dev/zero`` would block or read forever; they are recognised from ``stat`` alone.
+
+    Raises
+    ------
+    FormatError
+        The path does not exist, is a device, FIFO or socket, is an empty file, or cannot be read.
+    """
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise FormatError(p, "no such file or directory") from None
+    except OSError as e:
+        raise FormatError(p, f"cannot be read ({e.strerror or type(e).__name__})") from e
+    if stat.S_ISDIR(st.st_mode):
+        if not os.access(p, os.R_OK | os.X_OK):
+            raise FormatError(p, "folder cannot be read (permission denied)")
+        return
+    if not stat.S_ISREG(st.st_mode):
+        kind = next((what for test, what in _SPECIAL if test(st.st_mode)), "not a regular file")
+        raise FormatError(p, f"expected a log file or folder, found {kind}")
+    if st.st_size == 0:
+        raise FormatError(p, "file is empty")
+    try:
+        with open(p, "rb"):
+            pass
+    except OSError as e:
+        raise FormatError(p, f"cannot be read ({e.strerror or type(e).__name__})") from e
 
 
 def sha256_of(path: str | Path) -> str:
@@ -119,6 +155,8 @@ def load(path: str | Path, vehicle: str | Path | Vehicle | None = None, gyro_sca
     """
     p = Path(path)
     veh = load_vehicle(vehicle) if isinstance(vehicle, (str, Path)) else vehicle
+    if format is not None:
+        check_source(p)
     name = format or detect(p)
     if name not in FORMATS:
         raise QlogError(f"unknown format {name!r}; known: {', '.join(FORMATS)}")
