@@ -123,6 +123,18 @@ def common(fn: Callable) -> Callable:
     return wrapper
 
 
+def _output(folder: bool = False) -> Callable[[click.Context, click.Parameter, Any], Any]:
+    """Click callback: an output path that cannot be written fails now (OutputError, exit 2), before any work."""
+    def check(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
+        if value is not None:
+            from .atomic import check_output
+
+            check_output(value, folder=folder)
+        return value
+
+    return check
+
+
 def _parse_map(ctx: click.Context, param: click.Parameter, value: tuple[str, ...]) -> dict[str, str]:
     out = {}
     for item in value:
@@ -178,7 +190,8 @@ align_option = click.option(
 @main.command("import", epilog=f"\b\nExample:\n  {EXAMPLES['import']}\n  qlog import fc.bin mocap.mcap "
                              "--vehicle vehicle.toml -o merged.qlog")
 @click.argument("srcs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="Output NAME.qlog directory.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, callback=_output(folder=True),
+              help="Output NAME.qlog directory.")
 @align_option
 @source_options
 @common
@@ -220,7 +233,7 @@ def info_cmd(src: Path, vehicle: Path | None, gyro_scale: float | None, accel_sc
 
 @main.command("simulate", epilog=f"\b\nExample:\n  {EXAMPLES['simulate']}")
 @click.option("--scenario", required=True, help="hover, figure8, fast_figure8, yaw_steps, yaw_sweep, dash.")
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), required=True,
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, callback=_output(folder=True),
               help="Output folder: flight.bin or flight.qlog, vehicle.toml (nominal), truth.json.")
 @click.option("--effect", "effects", multiple=True, help="Hidden effect NAME:PARAM=V[,V..] (repeatable).")
 @click.option("--format", "fmt", type=click.Choice(["sdlog", "flight"]), default="sdlog", show_default=True)
@@ -265,8 +278,9 @@ def _load(src: Path | tuple[Path, ...], vehicle: Path | None, gyro_scale: float 
 @click.option("--harmonics", type=click.IntRange(1, 20), default=6, show_default=True)
 @click.option("--window", "window_s", type=click.FloatRange(min=0.01), default=None,
               help="STFT window, s (default: ~2 Hz resolution).")
-@click.option("--png", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write a PNG figure.")
-@click.option("--rerun", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--png", type=click.Path(path_type=Path), default=None, callback=_output(),
+              help="Write a PNG figure.")
+@click.option("--rerun", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="Add the spectrogram to this Rerun .rrd (created or extended).")
 @source_options
 @common
@@ -296,7 +310,7 @@ def spectrogram_cmd(src: Path, axes: tuple[str, ...], harmonics: int, window_s: 
 @click.option("--export", "export", type=click.Choice(["px4", "ardupilot", "betaflight", "c", "json"]), default=None)
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
               help="Export file (folder for --export c).")
-@click.option("--rerun", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--rerun", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="Add the filter responses to this Rerun .rrd (created or extended).")
 @source_options
 @common
@@ -310,6 +324,10 @@ def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: 
 
     if export and output is None:
         raise click.UsageError("--export needs -o OUT")
+    if output is not None:
+        from .atomic import check_output
+
+        check_output(output, folder=export == "c")
     flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
     result = notch(flight, q=q, harmonics=harmonics, formula=formula, rpm_smoothing_s=rpm_smoothing, mode=mode,
                    optimize=optimize, phase_budget_deg=phase_budget, export=export, out=output, source=str(src),
@@ -332,9 +350,11 @@ def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: 
 @click.option("--apply", "apply_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="Evaluate this saved model on SRC instead of fitting.")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None, help="model.json")
-@click.option("--png", type=click.Path(dir_okay=False, path_type=Path), default=None, help="PNG report.")
-@click.option("--rerun", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=None, callback=_output(),
+              help="model.json")
+@click.option("--png", type=click.Path(path_type=Path), default=None, callback=_output(),
+              help="PNG report.")
+@click.option("--rerun", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="Add prediction vs measurement to this Rerun .rrd.")
 @align_option
 @source_options
@@ -364,8 +384,8 @@ def fit_cmd(srcs: tuple[Path, ...], target: str, model: str, features: str, n_fe
 
 @main.command("export", epilog=f"\b\nExample:\n  {EXAMPLES['export']}")
 @click.argument("model", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--c", "c_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
-              help="Folder for the C99 sources, header and golden test.")
+@click.option("--c", "c_dir", type=click.Path(path_type=Path), required=True,
+              callback=_output(folder=True), help="Folder for the C99 sources, header and golden test.")
 @click.option("--prefix", default="qlog_model", show_default=True, help="C identifier prefix.")
 @common
 def export_cmd(model: Path, c_dir: Path, prefix: str, as_json: bool) -> None:
@@ -383,10 +403,10 @@ def export_cmd(model: Path, c_dir: Path, prefix: str, as_json: bool) -> None:
 @click.option("--max-effects", type=click.IntRange(0, 10), default=3, show_default=True)
 @click.option("--holdout", type=click.FloatRange(0.1, 0.6), default=0.3, show_default=True,
               help="Share of the flight held out (time blocks).")
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=None,
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=None, callback=_output(folder=True),
               help="Folder for vehicle.fitted.toml (and PNGs).")
 @click.option("--png", is_flag=True, help="Write residual, open-loop drift and ladder figures into -o.")
-@click.option("--rerun", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--rerun", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="Add the residuals before/after and the named effects to this Rerun .rrd.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @align_option
@@ -413,7 +433,7 @@ def gap_cmd(srcs: tuple[Path, ...], max_effects: int, holdout: float, output: Pa
 
 @main.command("view", epilog=f"\b\nExample:\n  {EXAMPLES['view']}\n  rerun hover.rrd   # open it in the viewer")
 @click.argument("src", type=click.Path(exists=True, path_type=Path))
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="Output .rrd (default: SRC name + .rrd in the current folder).")
 @click.option("--spawn", is_flag=True, help="Also open the Rerun viewer.")
 @click.option("--web", is_flag=True, help="Also serve the web viewer on localhost (until Ctrl-C).")
@@ -426,8 +446,12 @@ def view_cmd(src: Path, output: Path | None, spawn: bool, web: bool, vehicle: Pa
     from .render import view_text
     from .viz.rerun_log import view_flight
 
-    flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
     out = output if output is not None else Path(src.stem + ".rrd")
+    if output is None:
+        from .atomic import check_output
+
+        check_output(out)
+    flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
     result = view_flight(flight, out, vehicle=vehicle, spawn=spawn, web=web)
     _emit(click.get_current_context(), result, view_text, as_json)
     if web:
@@ -442,8 +466,8 @@ def view_cmd(src: Path, output: Path | None, spawn: bool, web: bool, vehicle: Pa
 
 
 @main.command("demo", epilog=f"\b\nExample:\n  {EXAMPLES['demo']}")
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("demo_out"),
-              show_default=True, help="Folder for everything the demo makes.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=Path("demo_out"),
+              show_default=True, callback=_output(folder=True), help="Folder for everything the demo makes.")
 @click.option("--samples", type=click.Path(file_okay=False, exists=True, path_type=Path), default=None,
               help="Sample-log folder (default: the bundled sample_logs/).")
 @common

@@ -94,9 +94,11 @@ class FitResult:
 
     def write_png(self, path: str | Path) -> Path:
         """The PNG report (:func:`qlog.fit_png.write_fit_png`)."""
+        from .atomic import output_errors
         from .fit_png import write_fit_png
 
-        return write_fit_png(self, path)
+        with output_errors(path):
+            return write_fit_png(self, path)
 
 
 def split_masks(t_s: np.ndarray, holdout: float, mode: str = "last", block_s: float = 5.0,

@@ -8,6 +8,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .atomic import output_errors
 from .errors import QlogError, UnknownFormatError
 from .flight import Flight
 from .io import FORMATS, detect, load
@@ -133,7 +134,8 @@ def simulate_to(scenario: str, output: str | Path, effects: Iterable[str] = (), 
     veh = load_vehicle(vehicle) if vehicle is not None else None
     res = simulate(scenario, vehicle=veh, effects=parsed, seed=seed, duration_s=duration_s,
                    imu_rate_hz=imu_rate_hz, odom_rate_hz=odom_rate_hz, vibration=vibration)
-    written = res.save(output, format=fmt)
+    with output_errors(output):
+        written = res.save(output, format=fmt)
     return {"scenario": scenario, "seed": seed, "format": fmt, "effects": parsed, "output": str(output),
             "duration_s": res.flight.duration_s, "files": [str(w) for w in (written or [])],
             "truth": json.loads(json.dumps(res.truth, default=str))}

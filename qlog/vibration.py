@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from .atomic import output_errors
 from .errors import MissingDataError
 from .flight import Flight
 from .signal.spectrogram import compute_spectrogram, score_spectrogram
@@ -126,7 +127,8 @@ def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px
                                    f"no rotor frequency to export {export} notch settings for")
         settings = notch_settings_from_report(report, source)
         name = "notch_c" if export == "c" else ("notch_json" if export == "json" else export)
-        files = exporter(name).export(settings, out, target=name)
+        with output_errors(out):
+            files = exporter(name).export(settings, out, target=name)
         report["exported"] = {"target": export, "files": [str(f) for f in files], "settings": settings.to_dict()}
     if rerun is not None:
         report["rerun"] = _log_notch_rerun(flight, report, rerun, recording_id)

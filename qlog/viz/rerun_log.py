@@ -14,12 +14,14 @@ viewer and ``web`` serves the web viewer on localhost. Open a file with ``rerun 
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..errors import FormatError
+from ..atomic import output_errors
+from ..errors import FormatError, OutputError
 from ..flight import Flight, Imu
 from ..vehicle import Vehicle, load_vehicle
 from .rerun_blueprint import make_blueprint
@@ -45,7 +47,8 @@ def write_recording(path: str | os.PathLike | None, rec: Recording, spawn: bool 
                     grpc_port: int = WEB_GRPC_PORT, open_browser: bool = True) -> dict[str, Any]:
     """Write everything logged to ``rec`` (with its blueprint) and/or show it in a viewer.
 
-    The file is written atomically: a temporary file beside ``path``, then ``os.replace``.
+    The file is written atomically: a temporary file beside ``path``, then ``os.replace``; an
+    unwritable ``path`` raises :class:`qlog.errors.OutputError` and leaves an existing file as it was.
     Afterwards the recording's buffer is spent; log a new recording for new output.
 
     Parameters
@@ -83,9 +86,12 @@ def write_recording(path: str | os.PathLike | None, rec: Recording, spawn: bool 
     sinks: list[Any] = []
     tmp = None
     if target is not None:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-        sinks.append(rr.FileSink(str(tmp)))
+        tmp = _temporary_beside(target)
+        try:
+            sinks.append(rr.FileSink(str(tmp)))
+        except RuntimeError as err:  # Rerun reports an unwritable file as "Failed to create file"
+            tmp.unlink(missing_ok=True)
+            raise OutputError(f"cannot write {target}: {' '.join(str(err).split())}") from err
     if spawn:
         rec.stream.spawn(port=VIEWER_PORT, connect=False)
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{VIEWER_PORT}/proxy"))
@@ -102,7 +108,8 @@ def write_recording(path: str | os.PathLike | None, rec: Recording, spawn: bool 
         with rec.stream:
             pass
         if tmp is not None:
-            os.replace(tmp, target)
+            with output_errors(target):
+                os.replace(tmp, target)
     finally:
         if tmp is not None and tmp.exists():
             tmp.unlink()
@@ -113,6 +120,15 @@ def write_recording(path: str | os.PathLike | None, rec: Recording, spawn: bool 
     return {"path": None if target is None else str(target), "bytes": target.stat().st_size if target else 0,
             "application_id": rec.application_id, "recording_id": rec.recording_id, "parts": parts,
             "entities": rows, "web_url": None if server is None else server.uri}
+
+
+def _temporary_beside(target: Path) -> Path:
+    """An empty temporary file in ``target``'s folder (created): the OS says now if it cannot be written."""
+    with output_errors(target):
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name[:200]}.", suffix=".tmp", dir=target.parent)
+        os.close(fd)
+    return Path(tmp)
 
 
 def _existing(path: Path, rec: Recording) -> tuple[list[Any], dict[str, list[str]], dict[str, int]]:

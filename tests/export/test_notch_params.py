@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from qlog.errors import OutputError
 from qlog.export import exporter
 from qlog.export.notch_params import NotchSettings, export_notch, notch_document
 
@@ -211,7 +212,7 @@ def test_writes_are_atomic(tmp_path, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(os, "replace", boom)
-    with pytest.raises(OSError):
+    with pytest.raises(OutputError, match="cannot write .*notch.param: disk full"):
         export_notch(_settings(), "ardupilot", dest)
     assert dest.read_text() == "old\n"
     assert [p.name for p in tmp_path.iterdir()] == ["notch.param"]  # no temporary left behind

@@ -10,7 +10,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 import qlog
-from qlog.errors import FormatError
+from qlog.errors import FormatError, OutputError
 from qlog.rotations import to_euler_zyx, to_xyzw
 from qlog.viz import rerun_log
 from qlog.viz.rerun_log import (
@@ -259,7 +259,7 @@ def test_failed_write_keeps_the_old_file(sim, tmp_path, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(rerun_log.os, "replace", fail)
-    with pytest.raises(OSError):
+    with pytest.raises(OutputError, match="cannot write .*keep.rrd: disk full"):
         write_recording(path, log_flight(sim.flight.window(0.0, 1.0)))
     assert path.read_bytes() == b"old" and list(tmp_path.iterdir()) == [path]
 
