@@ -135,6 +135,15 @@ def _output(folder: bool = False) -> Callable[[click.Context, click.Parameter, A
     return check
 
 
+def _model_file(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
+    """Click callback: a model path must be a readable regular file (a FIFO or device would block the read)."""
+    if value is not None:
+        from .io import check_source
+
+        check_source(value, what="a model file (model.json)", folder_ok=False)
+    return value
+
+
 def _parse_map(ctx: click.Context, param: click.Parameter, value: tuple[str, ...]) -> dict[str, str]:
     out = {}
     for item in value:
@@ -347,7 +356,7 @@ def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: 
 @click.option("--optimize", is_flag=True, help="Maximise the SSGPR marginal likelihood (seeded restarts).")
 @click.option("--holdout", type=click.FloatRange(0.05, 0.9), default=0.3, show_default=True,
               help="Time-blocked hold-out fraction (the last part of each flight).")
-@click.option("--apply", "apply_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+@click.option("--apply", "apply_path", type=click.Path(exists=True, path_type=Path), default=None, callback=_model_file,
               help="Evaluate this saved model on SRC instead of fitting.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None, callback=_output(),
@@ -383,7 +392,7 @@ def fit_cmd(srcs: tuple[Path, ...], target: str, model: str, features: str, n_fe
 
 
 @main.command("export", epilog=f"\b\nExample:\n  {EXAMPLES['export']}")
-@click.argument("model", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("model", type=click.Path(exists=True, path_type=Path), callback=_model_file)
 @click.option("--c", "c_dir", type=click.Path(path_type=Path), required=True,
               callback=_output(folder=True), help="Folder for the C99 sources, header and golden test.")
 @click.option("--prefix", default="qlog_model", show_default=True, help="C identifier prefix.")

@@ -88,10 +88,13 @@ def notch_text(d: dict[str, Any]) -> str:
     for axis in var["raw"]:
         lines.append(f"  {axis:<12} " + "".join(f"{var[k][axis]:>12.4g}" for k in stages))
     att = [h for h in d["harmonics"] if h["motor"] == 1]
-    if att:
+    measured = [h for h in att if h.get("band_energy_raw") and h["attenuation_db"].get("dynamic") is not None]
+    if measured:
         lines.append("  motor 1 attenuation, dB: " + ", ".join(
-            f"{h['harmonic']}x {h['attenuation_db'].get('dynamic') or float('nan'):.0f}"
-            + (" (aliased)" if h.get("aliased") else "") for h in att))
+            f"{h['harmonic']}x {h['attenuation_db']['dynamic']:.0f}" + (" (aliased)" if h.get("aliased") else "")
+            for h in measured))
+    elif att:
+        lines.append("  motor 1 attenuation unavailable because there is no energy at its rotor lines")
     lag = (d.get("phase_lag_deg") or {}).get("dynamic_at_median_rpm", {}).get("phase_lag_deg")
     if lag:
         lines.append("  phase lag of the dynamic cascade: " + ", ".join(f"{v:.1f} deg at {k} Hz" for k, v in lag.items()))

@@ -89,10 +89,11 @@ _SPECIAL = ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device
             (stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISSOCK, "a socket"))
 
 
-def check_source(path: str | Path) -> None:
+def check_source(path: str | Path, what: str = "a log file or folder", folder_ok: bool = True) -> None:
     """Refuse, before anything opens it, a source that is not a readable regular file or folder.
 
     A FIFO or ``/dev/zero`` would block or read forever; they are recognised from ``stat`` alone.
+    ``what`` names the expected input in the message; ``folder_ok=False`` refuses folders too.
 
     Raises
     ------
@@ -107,12 +108,14 @@ def check_source(path: str | Path) -> None:
     except OSError as e:
         raise FormatError(p, f"cannot be read ({e.strerror or type(e).__name__})") from e
     if stat.S_ISDIR(st.st_mode):
+        if not folder_ok:
+            raise FormatError(p, f"expected {what}, found a folder")
         if not os.access(p, os.R_OK | os.X_OK):
             raise FormatError(p, "folder cannot be read (permission denied)")
         return
     if not stat.S_ISREG(st.st_mode):
         kind = next((what for test, what in _SPECIAL if test(st.st_mode)), "not a regular file")
-        raise FormatError(p, f"expected a log file or folder, found {kind}")
+        raise FormatError(p, f"expected {what}, found {kind}")
     if st.st_size == 0:
         raise FormatError(p, "file is empty")
     try:

@@ -50,8 +50,11 @@ class BandPower:
     """
 
     def __init__(self, x: np.ndarray, fs_hz: float, norm: np.ndarray, window_s: float = 0.25) -> None:
+        if len(x) < 24:
+            raise ValueError(f"x has {len(x)} samples; band powers need >= 24")
         n = int(2 ** round(math.log2(max(window_s * fs_hz, 16))))
-        n = min(n, int(2 ** math.floor(math.log2(max(len(x), 16)))))
+        # frame k spans [k n - n/2, k n + n/2): one frame fully inside the signal needs len >= 1.5 n
+        n = min(n, int(2 ** math.floor(math.log2(max(len(x) / 1.5, 16)))))
         self.fs_hz = fs_hz
         self.nwin = n
         self.hop = n  # abutting Hann frames: enough for band energies, half the cost of 50 % overlap
