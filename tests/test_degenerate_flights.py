@@ -150,7 +150,7 @@ def test_complementary_filter_table_without_gravity_or_gyro_noise():
 def test_band_power_of_short_signals(n):
     x = np.random.default_rng(n).normal(size=(n, 2))
     bp = BandPower(x, 2000.0, np.ones(2))
-    lo, hi, ok = bp.bins(np.full(n, 150.0), 10.0)
+    lo, _, ok = bp.bins(np.full(n, 150.0), 10.0)
     assert len(lo) >= 1 and ok.all() and bp.line_energy(np.full(n, 150.0), 10.0) > 0
     with pytest.raises(ValueError, match="band powers need >= 24"):
         BandPower(x[:20], 2000.0, np.ones(2))

@@ -290,8 +290,8 @@ def test_unexpected_exception_is_one_line_exit_3(monkeypatch, tmp_path):
     monkeypatch.setattr(qlog.pipeline, "describe", boom)
     r = run("info", DRAG)
     assert r.exit_code == 3 and "Traceback" not in r.output
-    assert r.stderr.splitlines() == ["qlog: internal error: RuntimeError: injected failure "
-                                     "(rerun with --debug for the traceback)"]
+    expected = "qlog: internal error: RuntimeError: injected failure (rerun with --debug for the traceback)"
+    assert r.stderr.splitlines() == [expected]
     for args in (["--debug", "info", DRAG], ["info", DRAG, "--debug"]):
         r = run(*args)
         assert isinstance(r.exception, RuntimeError) and r.exc_info[2] is not None
@@ -321,7 +321,8 @@ def test_console_entry_point_exit_codes(hostile, tmp_path):
              ([sys.executable, "-c", inject, "info", DRAG], 3, "qlog: internal error: RuntimeError: injected"),
              ([sys.executable, "-c", inject, "info", DRAG, "--debug"], 1, "Traceback")]
     for argv, code, start in cases:
-        p = subprocess.run([str(a) for a in argv], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=60)
+        p = subprocess.run([str(a) for a in argv], capture_output=True, text=True, env=env, cwd=tmp_path,
+                           timeout=60, check=False)
         assert p.returncode == code, (argv, p.returncode, p.stderr)
         if start == "Traceback":
             assert p.stderr.startswith("Traceback") and "RuntimeError: injected" in p.stderr
