@@ -8,6 +8,7 @@ the whole file runs in a few seconds.
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -57,6 +58,7 @@ def hostile(tmp_path_factory) -> dict[str, Path]:
     (d / "folder").mkdir()
     (d / "folder" / "notes.txt").write_text("not a log\n")
     (d / "folder" / "noise.dat").write_bytes(np.random.default_rng(1).bytes(512))
+    (d / "empty_folder").mkdir()
     (d / "vehicle.bin").write_bytes(np.random.default_rng(2).bytes(300))
     (d / "afile").write_text("I am a file, not a folder\n")
     return {p.name: p for p in d.iterdir()} | {"/dev/null": Path("/dev/null")}
@@ -104,7 +106,7 @@ def source_commands(src: Path, out: Path) -> dict[str, list[object]]:
 SOURCE_COMMANDS = sorted(source_commands(Path("x"), Path("o")))
 
 
-@pytest.mark.parametrize("source", ["empty.bin", "random.bin", "folder", "/dev/null", "afile"])
+@pytest.mark.parametrize("source", ["empty.bin", "random.bin", "folder", "empty_folder", "/dev/null", "afile"])
 @pytest.mark.parametrize("cmd", SOURCE_COMMANDS)
 def test_bad_source_is_one_line(hostile, tmp_path, cmd, source):
     line = assert_refused(run(*source_commands(hostile[source], tmp_path)[cmd]))
@@ -117,6 +119,16 @@ def test_fifo_source_is_refused_without_opening_it(fifo, tmp_path, cmd):
     path, opened = fifo
     line = assert_refused(run(*source_commands(path, tmp_path)[cmd]), codes=(1,))
     assert "named pipe" in line and not opened.is_set()
+
+
+def test_info_on_a_folder_lists_a_fifo_as_skipped_without_opening_it(fifo, tmp_path):
+    path, opened = fifo
+    (tmp_path / "hover.bin").write_bytes(HOVER.read_bytes()[:30000])
+    r = run("info", tmp_path, "--vehicle", HOVER_VEHICLE, "--json")
+    assert r.exit_code == 0, r.output
+    rows = {Path(row["path"]).name: row for row in map(json.loads, r.stdout.splitlines())}
+    assert rows["hover.bin"]["status"] == "complete" and rows["pipe.bin"]["status"] == "skipped"
+    assert "named pipe" in rows["pipe.bin"]["reason"] and not opened.is_set()
 
 
 @pytest.mark.parametrize("cmd", SOURCE_COMMANDS)
