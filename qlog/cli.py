@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import io
 import json
+import math
 import os
 import sys
 from collections.abc import Callable
@@ -123,6 +124,24 @@ def common(fn: Callable) -> Callable:
     return wrapper
 
 
+class _FiniteFloat(click.types.FloatParamType):
+    """A float option that refuses nan and inf (click's float and range checks let them through)."""
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        rv = super().convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{value!r} is not a finite number.", param, ctx)
+        return rv
+
+
+class _FiniteRange(_FiniteFloat, click.FloatRange):
+    """A finite float within a click range."""
+
+
+def _finite(min: float | None = None, max: float | None = None, **kw: bool) -> click.ParamType:
+    return _FiniteFloat() if min is None and max is None else _FiniteRange(min, max, **kw)
+
+
 def _output(folder: bool = False) -> Callable[[click.Context, click.Parameter, Any], Any]:
     """Click callback: an output path that cannot be written fails now (OutputError, exit 2), before any work."""
     def check(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
@@ -160,8 +179,8 @@ def source_options(fn: Callable) -> Callable:
                       help="Use only flight N (take-off to landing) of a multi-flight log.")(fn)
     fn = click.option("--map", "mapping", multiple=True, callback=_parse_map,
                       help="STREAM=TOPIC override, e.g. imu=/some/topic (repeatable).")(fn)
-    fn = click.option("--accel-scale", type=float, help="Accelerometer m/s^2 per LSB (raw logs).")(fn)
-    fn = click.option("--gyro-scale", type=float, help="Gyro rad/s per LSB (raw logs).")(fn)
+    fn = click.option("--accel-scale", type=_finite(), help="Accelerometer m/s^2 per LSB (raw logs).")(fn)
+    fn = click.option("--gyro-scale", type=_finite(), help="Gyro rad/s per LSB (raw logs).")(fn)
     fn = click.option("--vehicle", type=click.Path(dir_okay=False, path_type=Path),
                       help="vehicle.toml: mass, inertia, rotors, thrust curve, [imu] scales.")(fn)
     return fn
@@ -185,9 +204,12 @@ def _parse_align(ctx: click.Context, param: click.Parameter, value: str) -> str 
     if value in ("auto", "none", "clock"):
         return value
     try:
-        return float(value)
+        offset = float(value)
     except ValueError:
-        raise click.BadParameter(f"{value!r}: expected auto, none, clock or an offset in seconds") from None
+        offset = math.nan
+    if not math.isfinite(offset):
+        raise click.BadParameter(f"{value!r}: expected auto, none, clock or a finite offset in seconds")
+    return offset
 
 
 align_option = click.option(
@@ -246,12 +268,13 @@ def info_cmd(src: Path, vehicle: Path | None, gyro_scale: float | None, accel_sc
               help="Output folder: flight.bin or flight.qlog, vehicle.toml (nominal), truth.json.")
 @click.option("--effect", "effects", multiple=True, help="Hidden effect NAME:PARAM=V[,V..] (repeatable).")
 @click.option("--format", "fmt", type=click.Choice(["sdlog", "flight"]), default="sdlog", show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--duration", type=float, default=None, help="Seconds (default: the scenario's).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--duration", type=_finite(min=0, min_open=True, max=3600), default=None,
+              help="Seconds (default: the scenario's).")
 @click.option("--vehicle", type=click.Path(dir_okay=False, exists=True, path_type=Path), default=None,
               help="Nominal vehicle.toml (default: the built-in 1.1 kg quad).")
-@click.option("--imu-rate", type=click.FloatRange(min=50), default=2000.0, show_default=True, help="IMU rate, Hz.")
-@click.option("--odom-rate", type=click.FloatRange(min=1), default=100.0, show_default=True,
+@click.option("--imu-rate", type=_finite(min=50, max=40000), default=2000.0, show_default=True, help="IMU rate, Hz.")
+@click.option("--odom-rate", type=_finite(min=1, max=2000), default=100.0, show_default=True,
               help="Odometry (motion capture) rate, Hz.")
 @click.option("--no-vibration", is_flag=True, help="No rotor-harmonic vibration in the IMU.")
 @common
@@ -285,7 +308,7 @@ def _load(src: Path | tuple[Path, ...], vehicle: Path | None, gyro_scale: float 
               type=click.Choice(["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"]),
               help="IMU axis (repeatable; default all present).")
 @click.option("--harmonics", type=click.IntRange(1, 20), default=6, show_default=True)
-@click.option("--window", "window_s", type=click.FloatRange(min=0.01), default=None,
+@click.option("--window", "window_s", type=_finite(min=0.01), default=None,
               help="STFT window, s (default: ~2 Hz resolution).")
 @click.option("--png", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="Write a PNG figure.")
@@ -307,14 +330,14 @@ def spectrogram_cmd(src: Path, axes: tuple[str, ...], harmonics: int, window_s: 
 
 @main.command("notch", epilog=f"\b\nExample:\n  {EXAMPLES['notch']}")
 @click.argument("src", type=click.Path(exists=True, path_type=Path))
-@click.option("--q", type=click.FloatRange(min=0.1, max=100), default=5.0, show_default=True, help="Notch Q.")
+@click.option("--q", type=_finite(min=0.1, max=100), default=5.0, show_default=True, help="Notch Q.")
 @click.option("--harmonics", type=click.IntRange(1, 16), default=6, show_default=True)
 @click.option("--formula", type=click.Choice(["px4", "betaflight"]), default="px4", show_default=True)
-@click.option("--rpm-smoothing", "rpm_smoothing", type=click.FloatRange(min=0), default=None,
+@click.option("--rpm-smoothing", "rpm_smoothing", type=_finite(min=0, max=10), default=None,
               help="Exponential RPM smoothing time constant, s (default: 0.02 for commanded RPM, 0 measured).")
 @click.option("--mode", type=click.Choice(["static", "dynamic", "both"]), default="both", show_default=True)
 @click.option("--optimize", is_flag=True, help="Choose Q and harmonics under a phase-lag budget.")
-@click.option("--phase-budget", type=click.FloatRange(min=1), default=30.0, show_default=True,
+@click.option("--phase-budget", type=_finite(min=1, max=360), default=30.0, show_default=True,
               help="Phase-lag budget at 30 Hz, degrees (with --optimize).")
 @click.option("--export", "export", type=click.Choice(["px4", "ardupilot", "betaflight", "c", "json"]), default=None)
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
@@ -354,11 +377,11 @@ def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: 
 @click.option("--n-features", type=click.IntRange(1, 2000), default=50, show_default=True,
               help="SSGPR random frequencies.")
 @click.option("--optimize", is_flag=True, help="Maximise the SSGPR marginal likelihood (seeded restarts).")
-@click.option("--holdout", type=click.FloatRange(0.05, 0.9), default=0.3, show_default=True,
+@click.option("--holdout", type=_finite(0.05, 0.9), default=0.3, show_default=True,
               help="Time-blocked hold-out fraction (the last part of each flight).")
 @click.option("--apply", "apply_path", type=click.Path(exists=True, path_type=Path), default=None, callback=_model_file,
               help="Evaluate this saved model on SRC instead of fitting.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="model.json")
 @click.option("--png", type=click.Path(path_type=Path), default=None, callback=_output(),
@@ -410,14 +433,14 @@ def export_cmd(model: Path, c_dir: Path, prefix: str, as_json: bool) -> None:
 @main.command("gap", epilog=f"\b\nExample:\n  {EXAMPLES['gap']}")
 @click.argument("srcs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @click.option("--max-effects", type=click.IntRange(0, 10), default=3, show_default=True)
-@click.option("--holdout", type=click.FloatRange(0.1, 0.6), default=0.3, show_default=True,
+@click.option("--holdout", type=_finite(0.1, 0.6), default=0.3, show_default=True,
               help="Share of the flight held out (time blocks).")
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None, callback=_output(folder=True),
               help="Folder for vehicle.fitted.toml (and PNGs).")
 @click.option("--png", is_flag=True, help="Write residual, open-loop drift and ladder figures into -o.")
 @click.option("--rerun", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="Add the residuals before/after and the named effects to this Rerun .rrd.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @align_option
 @source_options
 @common

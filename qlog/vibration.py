@@ -55,6 +55,11 @@ def spectrogram(flight: Flight, axes: Sequence[str] | None = None, harmonics: in
 
     Rotor lines come from the first motors stream with RPM; the report says which.
     """
+    imu = flight.get(stream)
+    if window_s is not None and imu is not None and len(imu) and window_s > imu.duration_s:
+        # refused before the STFT allocates a window of that length
+        raise MissingDataError(f"a {window_s:g} s spectrogram window is longer than IMU stream {stream!r} "
+                               f"({imu.duration_s:.3g} s)")
     flight = with_rotor_speeds(flight)
     motors = pick_motors(flight)
     res = compute_spectrogram(flight, tuple(axes) if axes else None, harmonics, window_s, stream=stream,

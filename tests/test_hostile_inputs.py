@@ -122,7 +122,7 @@ def test_fifo_source_is_refused_without_opening_it(fifo, tmp_path, cmd):
 
 
 def test_info_on_a_folder_lists_a_fifo_as_skipped_without_opening_it(fifo, tmp_path):
-    path, opened = fifo
+    _, opened = fifo
     (tmp_path / "hover.bin").write_bytes(HOVER.read_bytes()[:30000])
     r = run("info", tmp_path, "--vehicle", HOVER_VEHICLE, "--json")
     assert r.exit_code == 0, r.output
@@ -340,3 +340,30 @@ def test_console_entry_point_exit_codes(hostile, tmp_path):
             assert p.stderr.startswith("Traceback") and "RuntimeError: injected" in p.stderr
         else:
             assert len(p.stderr.splitlines()) == 1 and p.stderr.startswith(start), p.stderr
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "--scenario", "hover", "-o", "{tmp}/s", "--duration", "nan"],
+    ["simulate", "--scenario", "hover", "-o", "{tmp}/s", "--duration", "0"],
+    ["simulate", "--scenario", "hover", "-o", "{tmp}/s", "--duration", "inf"],
+    ["simulate", "--scenario", "hover", "-o", "{tmp}/s", "--imu-rate", "1e12"],
+    ["simulate", "--scenario", "hover", "-o", "{tmp}/s", "--odom-rate", "1e9"],
+    ["simulate", "--scenario", "hover", "-o", "{tmp}/s", "--seed", "-1"],
+    ["info", HOVER, "--gyro-scale", "nan"],
+    ["spectrogram", HOVER, "--window", "nan"],
+    ["notch", HOVER, "--q", "nan"],
+    ["notch", HOVER, "--rpm-smoothing", "inf"],
+    ["notch", HOVER, "--optimize", "--phase-budget", "inf"],
+    ["fit", DRAG, "--holdout", "nan"],
+    ["gap", DRAG, "--vehicle", DRAG_VEHICLE, "--holdout", "nan"],
+    ["import", DRAG, DRAG, "-o", "{tmp}/x.qlog", "--align", "inf"],
+], ids=lambda a: " ".join(str(x) for x in a[:1] + a[-2:]))
+def test_numbers_out_of_range_or_not_finite_are_usage_errors(tmp_path, args):
+    line = assert_refused(run(*[str(a).replace("{tmp}", str(tmp_path)) for a in args]), codes=(2,))
+    assert "finite" in line or "range" in line
+    assert not any(tmp_path.iterdir())
+
+
+def test_spectrogram_window_longer_than_the_log_is_refused_before_allocating_it():
+    line = assert_refused(run("spectrogram", HOVER, "--vehicle", HOVER_VEHICLE, "--window", "1e6"), codes=(1,))
+    assert "longer than IMU stream 'imu' (10 s)" in line
