@@ -123,7 +123,7 @@ def simulate_to(scenario: str, output: str | Path, effects: Iterable[str] = (), 
     Raises
     ------
     ValueError
-        Unknown scenario or a malformed effect argument.
+        Unknown scenario, a malformed effect argument, or effects so large that the simulation diverges.
     """
     from .effects import parse_effect_arg
     from .sim import SCENARIOS, simulate
@@ -132,8 +132,12 @@ def simulate_to(scenario: str, output: str | Path, effects: Iterable[str] = (), 
         raise ValueError(f"unknown scenario {scenario!r}; choose from {', '.join(SCENARIOS)}")
     parsed = dict(parse_effect_arg(e) for e in effects)
     veh = load_vehicle(vehicle) if vehicle is not None else None
-    res = simulate(scenario, vehicle=veh, effects=parsed, seed=seed, duration_s=duration_s,
-                   imu_rate_hz=imu_rate_hz, odom_rate_hz=odom_rate_hz, vibration=vibration)
+    try:
+        res = simulate(scenario, vehicle=veh, effects=parsed, seed=seed, duration_s=duration_s,
+                       imu_rate_hz=imu_rate_hz, odom_rate_hz=odom_rate_hz, vibration=vibration)
+    except ArithmeticError as e:  # e.g. torque_bias:torque=1e6,0,0 spins the vehicle up until floats overflow
+        raise ValueError(f"the {scenario} simulation diverged ({type(e).__name__}: {' '.join(str(e).split())}); "
+                         "the effects or the vehicle are not physically plausible") from e
     with output_errors(output):
         written = res.save(output, format=fmt)
     return {"scenario": scenario, "seed": seed, "format": fmt, "effects": parsed, "output": str(output),
