@@ -114,7 +114,7 @@ def check_source(path: str | Path, what: str = "a log file or folder", folder_ok
             raise FormatError(p, "folder cannot be read (permission denied)")
         return
     if not stat.S_ISREG(st.st_mode):
-        kind = next((what for test, what in _SPECIAL if test(st.st_mode)), "not a regular file")
+        kind = next((label for test, label in _SPECIAL if test(st.st_mode)), "not a regular file")
         raise FormatError(p, f"expected {what}, found {kind}")
     if st.st_size == 0:
         raise FormatError(p, "file is empty")
