@@ -1,13 +1,17 @@
 """The ``qlog`` command line: parse, make one library call, render text or ``--json``.
 
-Exit codes: 0 success, 1 bad data (one line on stderr), 2 bad usage.
+Exit codes: 0 success, 1 bad data (one line on stderr), 2 bad usage (including an output path that
+cannot be written), 3 internal error (one line; ``--debug`` shows the traceback), 130 interrupted.
 ``--json`` puts machine-readable results on stdout; human summaries go to stderr.
 """
 
 from __future__ import annotations
 
 import functools
+import io
 import json
+import math
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -37,22 +41,55 @@ EXAMPLES = {
 
 
 class _Group(click.Group):
-    """Catches QlogError in exactly one place: one line, exit 1 (traceback with --debug)."""
+    """The one place errors become exit codes: nothing reaches a user as a traceback without --debug.
+
+    ``QlogError``: ``qlog: error: MESSAGE``, exit ``e.exit_code`` (1 bad data, 2 an unwritable output).
+    Click's usage errors keep their exit 2. Anything else is a bug: one line naming the exception, exit 3.
+    """
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        # remembered before parsing, so a failure before the command runs still honours a command's --debug
+        ctx.meta["qlog.debug_arg"] = "--debug" in args
+        return super().parse_args(ctx, args)
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
+        except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
+            raise  # click's own: usage errors (exit 2) and ctx.exit()
         except QlogError as e:
             if _debug_requested(ctx):
                 raise
-            click.echo(f"qlog: error: {e}", err=True)
+            click.echo(f"qlog: error: {_one_line(e)}", err=True)
+            ctx.exit(e.exit_code)
+        except BrokenPipeError:
+            _silence_stdout()
             ctx.exit(1)
-        except (BrokenPipeError, KeyboardInterrupt):
-            ctx.exit(1)
+        except KeyboardInterrupt:
+            ctx.exit(130)
+        except Exception as e:
+            if _debug_requested(ctx):
+                raise
+            click.echo(f"qlog: internal error: {type(e).__name__}: {_one_line(e)} "
+                       "(rerun with --debug for the traceback)", err=True)
+            ctx.exit(3)
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split()) or "(no message)"
+
+
+def _silence_stdout() -> None:
+    """After a closed pipe (``qlog info --json | head``), keep Python's exit-time flush quiet."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, io.UnsupportedOperation):
+        pass
 
 
 def _debug_requested(ctx: click.Context) -> bool:
-    return bool(ctx.obj and ctx.obj.get("debug")) or "--debug" in sys.argv
+    return bool(ctx.obj and ctx.obj.get("debug")) or bool(ctx.meta.get("qlog.debug_arg"))
 
 
 def _emit(ctx: click.Context, result: Any, text: Callable[[Any], str], as_json: bool) -> None:
@@ -87,6 +124,45 @@ def common(fn: Callable) -> Callable:
     return wrapper
 
 
+class _FiniteFloat(click.types.FloatParamType):
+    """A float option that refuses nan and inf (click's float and range checks let them through)."""
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        rv = super().convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{value!r} is not a finite number.", param, ctx)
+        return rv
+
+
+class _FiniteRange(_FiniteFloat, click.FloatRange):
+    """A finite float within a click range."""
+
+
+def _finite(min: float | None = None, max: float | None = None, **kw: bool) -> click.ParamType:
+    return _FiniteFloat() if min is None and max is None else _FiniteRange(min, max, **kw)
+
+
+def _output(folder: bool = False) -> Callable[[click.Context, click.Parameter, Any], Any]:
+    """Click callback: an output path that cannot be written fails now (OutputError, exit 2), before any work."""
+    def check(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
+        if value is not None:
+            from .atomic import check_output
+
+            check_output(value, folder=folder)
+        return value
+
+    return check
+
+
+def _model_file(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
+    """Click callback: a model path must be a readable regular file (a FIFO or device would block the read)."""
+    if value is not None:
+        from .io import check_source
+
+        check_source(value, what="a model file (model.json)", folder_ok=False)
+    return value
+
+
 def _parse_map(ctx: click.Context, param: click.Parameter, value: tuple[str, ...]) -> dict[str, str]:
     out = {}
     for item in value:
@@ -103,8 +179,8 @@ def source_options(fn: Callable) -> Callable:
                       help="Use only flight N (take-off to landing) of a multi-flight log.")(fn)
     fn = click.option("--map", "mapping", multiple=True, callback=_parse_map,
                       help="STREAM=TOPIC override, e.g. imu=/some/topic (repeatable).")(fn)
-    fn = click.option("--accel-scale", type=float, help="Accelerometer m/s^2 per LSB (raw logs).")(fn)
-    fn = click.option("--gyro-scale", type=float, help="Gyro rad/s per LSB (raw logs).")(fn)
+    fn = click.option("--accel-scale", type=_finite(), help="Accelerometer m/s^2 per LSB (raw logs).")(fn)
+    fn = click.option("--gyro-scale", type=_finite(), help="Gyro rad/s per LSB (raw logs).")(fn)
     fn = click.option("--vehicle", type=click.Path(dir_okay=False, path_type=Path),
                       help="vehicle.toml: mass, inertia, rotors, thrust curve, [imu] scales.")(fn)
     return fn
@@ -128,9 +204,12 @@ def _parse_align(ctx: click.Context, param: click.Parameter, value: str) -> str 
     if value in ("auto", "none", "clock"):
         return value
     try:
-        return float(value)
+        offset = float(value)
     except ValueError:
-        raise click.BadParameter(f"{value!r}: expected auto, none, clock or an offset in seconds") from None
+        offset = math.nan
+    if not math.isfinite(offset):
+        raise click.BadParameter(f"{value!r}: expected auto, none, clock or a finite offset in seconds")
+    return offset
 
 
 align_option = click.option(
@@ -142,7 +221,8 @@ align_option = click.option(
 @main.command("import", epilog=f"\b\nExample:\n  {EXAMPLES['import']}\n  qlog import fc.bin mocap.mcap "
                              "--vehicle vehicle.toml -o merged.qlog")
 @click.argument("srcs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="Output NAME.qlog directory.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, callback=_output(folder=True),
+              help="Output NAME.qlog directory.")
 @align_option
 @source_options
 @common
@@ -179,21 +259,22 @@ def info_cmd(src: Path, vehicle: Path | None, gyro_scale: float | None, accel_sc
         else:
             click.echo(info_text(r), err=True)
     if failed:
-        sys.exit(1)
+        click.get_current_context().exit(1)
 
 
 @main.command("simulate", epilog=f"\b\nExample:\n  {EXAMPLES['simulate']}")
 @click.option("--scenario", required=True, help="hover, figure8, fast_figure8, yaw_steps, yaw_sweep, dash.")
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), required=True,
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, callback=_output(folder=True),
               help="Output folder: flight.bin or flight.qlog, vehicle.toml (nominal), truth.json.")
 @click.option("--effect", "effects", multiple=True, help="Hidden effect NAME:PARAM=V[,V..] (repeatable).")
 @click.option("--format", "fmt", type=click.Choice(["sdlog", "flight"]), default="sdlog", show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--duration", type=float, default=None, help="Seconds (default: the scenario's).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--duration", type=_finite(min=0, min_open=True, max=3600), default=None,
+              help="Seconds (default: the scenario's).")
 @click.option("--vehicle", type=click.Path(dir_okay=False, exists=True, path_type=Path), default=None,
               help="Nominal vehicle.toml (default: the built-in 1.1 kg quad).")
-@click.option("--imu-rate", type=click.FloatRange(min=50), default=2000.0, show_default=True, help="IMU rate, Hz.")
-@click.option("--odom-rate", type=click.FloatRange(min=1), default=100.0, show_default=True,
+@click.option("--imu-rate", type=_finite(min=50, max=40000), default=2000.0, show_default=True, help="IMU rate, Hz.")
+@click.option("--odom-rate", type=_finite(min=1, max=2000), default=100.0, show_default=True,
               help="Odometry (motion capture) rate, Hz.")
 @click.option("--no-vibration", is_flag=True, help="No rotor-harmonic vibration in the IMU.")
 @common
@@ -227,10 +308,11 @@ def _load(src: Path | tuple[Path, ...], vehicle: Path | None, gyro_scale: float 
               type=click.Choice(["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"]),
               help="IMU axis (repeatable; default all present).")
 @click.option("--harmonics", type=click.IntRange(1, 20), default=6, show_default=True)
-@click.option("--window", "window_s", type=click.FloatRange(min=0.01), default=None,
+@click.option("--window", "window_s", type=_finite(min=0.01), default=None,
               help="STFT window, s (default: ~2 Hz resolution).")
-@click.option("--png", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write a PNG figure.")
-@click.option("--rerun", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--png", type=click.Path(path_type=Path), default=None, callback=_output(),
+              help="Write a PNG figure.")
+@click.option("--rerun", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="Add the spectrogram to this Rerun .rrd (created or extended).")
 @source_options
 @common
@@ -248,19 +330,19 @@ def spectrogram_cmd(src: Path, axes: tuple[str, ...], harmonics: int, window_s: 
 
 @main.command("notch", epilog=f"\b\nExample:\n  {EXAMPLES['notch']}")
 @click.argument("src", type=click.Path(exists=True, path_type=Path))
-@click.option("--q", type=click.FloatRange(min=0.1, max=100), default=5.0, show_default=True, help="Notch Q.")
+@click.option("--q", type=_finite(min=0.1, max=100), default=5.0, show_default=True, help="Notch Q.")
 @click.option("--harmonics", type=click.IntRange(1, 16), default=6, show_default=True)
 @click.option("--formula", type=click.Choice(["px4", "betaflight"]), default="px4", show_default=True)
-@click.option("--rpm-smoothing", "rpm_smoothing", type=click.FloatRange(min=0), default=None,
+@click.option("--rpm-smoothing", "rpm_smoothing", type=_finite(min=0, max=10), default=None,
               help="Exponential RPM smoothing time constant, s (default: 0.02 for commanded RPM, 0 measured).")
 @click.option("--mode", type=click.Choice(["static", "dynamic", "both"]), default="both", show_default=True)
 @click.option("--optimize", is_flag=True, help="Choose Q and harmonics under a phase-lag budget.")
-@click.option("--phase-budget", type=click.FloatRange(min=1), default=30.0, show_default=True,
+@click.option("--phase-budget", type=_finite(min=1, max=360), default=30.0, show_default=True,
               help="Phase-lag budget at 30 Hz, degrees (with --optimize).")
 @click.option("--export", "export", type=click.Choice(["px4", "ardupilot", "betaflight", "c", "json"]), default=None)
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
               help="Export file (folder for --export c).")
-@click.option("--rerun", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--rerun", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="Add the filter responses to this Rerun .rrd (created or extended).")
 @source_options
 @common
@@ -274,6 +356,10 @@ def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: 
 
     if export and output is None:
         raise click.UsageError("--export needs -o OUT")
+    if output is not None:
+        from .atomic import check_output
+
+        check_output(output, folder=export == "c")
     flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
     result = notch(flight, q=q, harmonics=harmonics, formula=formula, rpm_smoothing_s=rpm_smoothing, mode=mode,
                    optimize=optimize, phase_budget_deg=phase_budget, export=export, out=output, source=str(src),
@@ -291,14 +377,16 @@ def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: 
 @click.option("--n-features", type=click.IntRange(1, 2000), default=50, show_default=True,
               help="SSGPR random frequencies.")
 @click.option("--optimize", is_flag=True, help="Maximise the SSGPR marginal likelihood (seeded restarts).")
-@click.option("--holdout", type=click.FloatRange(0.05, 0.9), default=0.3, show_default=True,
+@click.option("--holdout", type=_finite(0.05, 0.9), default=0.3, show_default=True,
               help="Time-blocked hold-out fraction (the last part of each flight).")
-@click.option("--apply", "apply_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+@click.option("--apply", "apply_path", type=click.Path(exists=True, path_type=Path), default=None, callback=_model_file,
               help="Evaluate this saved model on SRC instead of fitting.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None, help="model.json")
-@click.option("--png", type=click.Path(dir_okay=False, path_type=Path), default=None, help="PNG report.")
-@click.option("--rerun", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=None, callback=_output(),
+              help="model.json")
+@click.option("--png", type=click.Path(path_type=Path), default=None, callback=_output(),
+              help="PNG report.")
+@click.option("--rerun", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="Add prediction vs measurement to this Rerun .rrd.")
 @align_option
 @source_options
@@ -327,9 +415,9 @@ def fit_cmd(srcs: tuple[Path, ...], target: str, model: str, features: str, n_fe
 
 
 @main.command("export", epilog=f"\b\nExample:\n  {EXAMPLES['export']}")
-@click.argument("model", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--c", "c_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
-              help="Folder for the C99 sources, header and golden test.")
+@click.argument("model", type=click.Path(exists=True, path_type=Path), callback=_model_file)
+@click.option("--c", "c_dir", type=click.Path(path_type=Path), required=True,
+              callback=_output(folder=True), help="Folder for the C99 sources, header and golden test.")
 @click.option("--prefix", default="qlog_model", show_default=True, help="C identifier prefix.")
 @common
 def export_cmd(model: Path, c_dir: Path, prefix: str, as_json: bool) -> None:
@@ -345,14 +433,14 @@ def export_cmd(model: Path, c_dir: Path, prefix: str, as_json: bool) -> None:
 @main.command("gap", epilog=f"\b\nExample:\n  {EXAMPLES['gap']}")
 @click.argument("srcs", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @click.option("--max-effects", type=click.IntRange(0, 10), default=3, show_default=True)
-@click.option("--holdout", type=click.FloatRange(0.1, 0.6), default=0.3, show_default=True,
+@click.option("--holdout", type=_finite(0.1, 0.6), default=0.3, show_default=True,
               help="Share of the flight held out (time blocks).")
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=None,
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=None, callback=_output(folder=True),
               help="Folder for vehicle.fitted.toml (and PNGs).")
 @click.option("--png", is_flag=True, help="Write residual, open-loop drift and ladder figures into -o.")
-@click.option("--rerun", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--rerun", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="Add the residuals before/after and the named effects to this Rerun .rrd.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @align_option
 @source_options
 @common
@@ -377,7 +465,7 @@ def gap_cmd(srcs: tuple[Path, ...], max_effects: int, holdout: float, output: Pa
 
 @main.command("view", epilog=f"\b\nExample:\n  {EXAMPLES['view']}\n  rerun hover.rrd   # open it in the viewer")
 @click.argument("src", type=click.Path(exists=True, path_type=Path))
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=None, callback=_output(),
               help="Output .rrd (default: SRC name + .rrd in the current folder).")
 @click.option("--spawn", is_flag=True, help="Also open the Rerun viewer.")
 @click.option("--web", is_flag=True, help="Also serve the web viewer on localhost (until Ctrl-C).")
@@ -390,8 +478,12 @@ def view_cmd(src: Path, output: Path | None, spawn: bool, web: bool, vehicle: Pa
     from .render import view_text
     from .viz.rerun_log import view_flight
 
-    flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
     out = output if output is not None else Path(src.stem + ".rrd")
+    if output is None:
+        from .atomic import check_output
+
+        check_output(out)
+    flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
     result = view_flight(flight, out, vehicle=vehicle, spawn=spawn, web=web)
     _emit(click.get_current_context(), result, view_text, as_json)
     if web:
@@ -406,8 +498,8 @@ def view_cmd(src: Path, output: Path | None, spawn: bool, web: bool, vehicle: Pa
 
 
 @main.command("demo", epilog=f"\b\nExample:\n  {EXAMPLES['demo']}")
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("demo_out"),
-              show_default=True, help="Folder for everything the demo makes.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=Path("demo_out"),
+              show_default=True, callback=_output(folder=True), help="Folder for everything the demo makes.")
 @click.option("--samples", type=click.Path(file_okay=False, exists=True, path_type=Path), default=None,
               help="Sample-log folder (default: the bundled sample_logs/).")
 @common

@@ -8,9 +8,10 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .atomic import output_errors
 from .errors import QlogError, UnknownFormatError
 from .flight import Flight
-from .io import detect, load
+from .io import FORMATS, detect, load
 from .io.store import save_flight
 from .progress import terminal_progress
 from .summary import describe
@@ -81,15 +82,20 @@ def info_many(src: str | Path, **options: Any) -> list[dict[str, Any]]:
 
     A file no importer recognises is listed with status "skipped"; a recognised file that cannot be
     read at all is listed with status "error" and its one-line reason.
+
+    Raises
+    ------
+    QlogError
+        ``src`` itself is not a log (a device, a FIFO, an empty or unreadable file), or it is a folder
+        with no log below it.
     """
     p = Path(src)
-    if p.is_file():
-        return [info_one(p, **options)]
     try:
         detect(p)
         return [info_one(p, **options)]
     except UnknownFormatError:
-        pass
+        if not p.is_dir():
+            raise
     out = []
     for c in _candidates(p):
         try:
@@ -101,6 +107,11 @@ def info_many(src: str | Path, **options: Any) -> list[dict[str, Any]]:
             out.append(info_one(c, **options))
         except QlogError as e:
             out.append({"path": str(c), "status": "error", "reason": str(e)})
+    if not out:
+        raise UnknownFormatError(f"{p}: no flight log in this folder (it holds no files)")
+    if all(r["status"] == "skipped" for r in out):
+        raise UnknownFormatError(f"{p}: no flight log in this folder ({len(out)} file(s), none recognised "
+                                 f"as {', '.join(FORMATS)}; e.g. {out[0]['path']})")
     return out
 
 
@@ -112,7 +123,7 @@ def simulate_to(scenario: str, output: str | Path, effects: Iterable[str] = (), 
     Raises
     ------
     ValueError
-        Unknown scenario or a malformed effect argument.
+        Unknown scenario, a malformed effect argument, or effects so large that the simulation diverges.
     """
     from .effects import parse_effect_arg
     from .sim import SCENARIOS, simulate
@@ -121,9 +132,14 @@ def simulate_to(scenario: str, output: str | Path, effects: Iterable[str] = (), 
         raise ValueError(f"unknown scenario {scenario!r}; choose from {', '.join(SCENARIOS)}")
     parsed = dict(parse_effect_arg(e) for e in effects)
     veh = load_vehicle(vehicle) if vehicle is not None else None
-    res = simulate(scenario, vehicle=veh, effects=parsed, seed=seed, duration_s=duration_s,
-                   imu_rate_hz=imu_rate_hz, odom_rate_hz=odom_rate_hz, vibration=vibration)
-    written = res.save(output, format=fmt)
+    try:
+        res = simulate(scenario, vehicle=veh, effects=parsed, seed=seed, duration_s=duration_s,
+                       imu_rate_hz=imu_rate_hz, odom_rate_hz=odom_rate_hz, vibration=vibration)
+    except ArithmeticError as e:  # e.g. torque_bias:torque=1e6,0,0 spins the vehicle up until floats overflow
+        raise ValueError(f"the {scenario} simulation diverged ({type(e).__name__}: {' '.join(str(e).split())}); "
+                         "the effects or the vehicle are not physically plausible") from e
+    with output_errors(output):
+        written = res.save(output, format=fmt)
     return {"scenario": scenario, "seed": seed, "format": fmt, "effects": parsed, "output": str(output),
             "duration_s": res.flight.duration_s, "files": [str(w) for w in (written or [])],
             "truth": json.loads(json.dumps(res.truth, default=str))}

@@ -6,6 +6,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from .atomic import output_errors
+from .errors import MissingDataError
 from .flight import Flight
 from .signal.spectrogram import compute_spectrogram, score_spectrogram
 
@@ -53,6 +55,11 @@ def spectrogram(flight: Flight, axes: Sequence[str] | None = None, harmonics: in
 
     Rotor lines come from the first motors stream with RPM; the report says which.
     """
+    imu = flight.get(stream)
+    if window_s is not None and imu is not None and len(imu) and window_s > imu.duration_s:
+        # refused before the STFT allocates a window of that length
+        raise MissingDataError(f"a {window_s:g} s spectrogram window is longer than IMU stream {stream!r} "
+                               f"({imu.duration_s:.3g} s)")
     flight = with_rotor_speeds(flight)
     motors = pick_motors(flight)
     res = compute_spectrogram(flight, tuple(axes) if axes else None, harmonics, window_s, stream=stream,
@@ -107,6 +114,7 @@ def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px
     from .export import exporter
     from .signal.notch_eval import notch_report
 
+    _require_vibration(flight)
     flight = with_rotor_speeds(flight)
     motors = pick_motors(flight)
     if motors != "motors":
@@ -119,13 +127,38 @@ def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px
     if export is not None:
         if out is None:
             raise ValueError("--export needs -o OUT")
+        if not any(r and r > 0 for r in report["settings"].get("median_rpm") or []):
+            raise MissingDataError(f"{source or 'the flight'}: no rotor spins in the analysed window, so there is "
+                                   f"no rotor frequency to export {export} notch settings for")
         settings = notch_settings_from_report(report, source)
         name = "notch_c" if export == "c" else ("notch_json" if export == "json" else export)
-        files = exporter(name).export(settings, out, target=name)
+        with output_errors(out):
+            files = exporter(name).export(settings, out, target=name)
         report["exported"] = {"target": export, "files": [str(f) for f in files], "settings": settings.to_dict()}
     if rerun is not None:
         report["rerun"] = _log_notch_rerun(flight, report, rerun, recording_id)
     return report
+
+
+def _require_vibration(flight: Flight, stream: str = "imu") -> None:
+    """Refuse a notch design from an IMU that never moves: there is no vibration to remove or to measure.
+
+    The gyro decides when it is logged (the firmware notches filter the gyro); else the accelerometer.
+    """
+    import numpy as np
+
+    imu = flight.get(stream)
+    if imu is None:
+        return  # notch_report names the missing stream
+    for fld, label in (("gyro_b_rad_s", "gyro"), ("accel_b_m_s2", "accelerometer")):
+        a = getattr(imu, fld, None)
+        if a is None or len(a) < 2:
+            continue  # too short to say: notch_report counts the samples
+        if np.any(np.ptp(a, axis=0) > 0):
+            return
+        what = "zero" if not np.any(a) else "constant"
+        raise MissingDataError(f"the {label} of stream {stream!r} is {what} throughout "
+                               f"({len(a)} samples): no vibration to design a notch from")
 
 
 def _log_notch_rerun(flight: Flight, report: dict[str, Any], path: str | Path, recording_id: str | None) -> str:

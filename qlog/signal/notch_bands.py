@@ -50,8 +50,11 @@ class BandPower:
     """
 
     def __init__(self, x: np.ndarray, fs_hz: float, norm: np.ndarray, window_s: float = 0.25) -> None:
+        if len(x) < 24:
+            raise ValueError(f"x has {len(x)} samples; band powers need >= 24")
         n = int(2 ** round(math.log2(max(window_s * fs_hz, 16))))
-        n = min(n, int(2 ** math.floor(math.log2(max(len(x), 16)))))
+        # frame k spans [k n - n/2, k n + n/2): one frame fully inside the signal needs len >= 1.5 n
+        n = min(n, int(2 ** math.floor(math.log2(max(len(x) / 1.5, 16)))))
         self.fs_hz = fs_hz
         self.nwin = n
         self.hop = n  # abutting Hann frames: enough for band energies, half the cost of 50 % overlap
@@ -100,7 +103,12 @@ class BandPower:
 
 
 def complementary_variance(w: float, sigma1_sq: float, sigma2_sq: float) -> float:
-    """Predicted steady-state variance of the complementary filter at weight w, thesis (A.17)."""
+    """Predicted steady-state variance of the complementary filter at weight w, thesis (A.17).
+
+    At w = 0 (gyro only) the integrated gyro noise grows without bound unless the gyro is noiseless.
+    """
+    if w <= 0:
+        return 0.0 if sigma2_sq <= 0 else math.inf
     return (w * w * sigma1_sq + (1 - w) ** 2 * sigma2_sq) / (w * (2 - w))
 
 
@@ -117,10 +125,13 @@ def complementary_table(stages: dict[str, tuple[np.ndarray, np.ndarray]], fs_hz:
     Variances are the mean over the three axes (the thesis analyses one decoupled axis);
     |a| is the mean accelerometer norm of the first stage. Also gives each stage's predicted
     variance at every other stage's optimal weight (the thesis's 6.02e-7 comparison).
+    Empty when the accelerometer reads zero throughout (no gravity direction to fuse).
     """
     dt = 1.0 / fs_hz
     first = next(iter(stages.values()))
     a_norm_sq = float(np.mean(np.linalg.norm(first[0], axis=1))) ** 2
+    if not a_norm_sq > 0 or not math.isfinite(a_norm_sq):
+        return {}
     sig = {k: (float(np.mean(np.var(a, axis=0))) / a_norm_sq, dt * dt * float(np.mean(np.var(g, axis=0))))
            for k, (a, g) in stages.items()}
     w = {k: complementary_weight(*s) for k, s in sig.items()}
