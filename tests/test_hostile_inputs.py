@@ -281,7 +281,14 @@ def test_failed_write_keeps_the_existing_output(tiny_log, tmp_path, monkeypatch,
         return real_replace(src, dst)
 
     monkeypatch.setattr(os, "replace", full)
-    line = assert_refused(run(*args), codes=(2,))  # import: depends on the atomic store (qlog/io/store.py)
+    if cmd == "import":  # the store exchanges an existing flight with renameat2, not os.replace
+        import qlog.io.store as store
+
+        def no_space(src, dst, flags):
+            raise OSError(28, "No space left on device", str(src))
+
+        monkeypatch.setattr(store, "_renameat2", no_space)
+    line = assert_refused(run(*args), codes=(2,))
     monkeypatch.undo()
     assert "No space left on device" in line and out.name in line
     if cmd == "import":
