@@ -13,8 +13,6 @@ from __future__ import annotations
 import contextlib
 import io
 import math
-import mmap
-import struct
 from pathlib import Path
 from typing import Any
 
@@ -25,15 +23,14 @@ from ..errors import FormatError, Issue, MissingDataError, MissingDependencyErro
 from ..flight import STREAM_TYPES, Flight, FlightMeta, Source, Stream, kind_of
 from ..report import ImportReport, StreamReport, finish_report
 from ..segments import with_segments
-from . import ImportOptions, px4, px4_state, sha256_of
+from . import ImportOptions, px4, px4_state, sha256_of, ulog_frame
 
 NAME = "ulog"
-MAGIC = b"ULog\x01\x12\x35"
-SYNC = b"\x2f\x73\x13\x20\x25\x0c\xbb\x12"
+MAGIC = ulog_frame.MAGIC
 IMPORTER_VERSION = f"{__version__}+ulog1"
 CLOCK = "PX4 time since boot"
-_TYPES = frozenset(b"FDIMPQARSOLCB")
 _MAX_DROPOUT_ISSUES = 20
+_MAX_LISTED = 20
 
 
 def detect(path: Path) -> bool:
@@ -56,11 +53,11 @@ def read(path: Path, options: ImportOptions) -> Flight:
         No topic the importer knows is logged (the message lists the topics present).
     """
     p = Path(path)
-    ulog, printed = _parse(p)
+    ulog, fr, printed = _parse(p)
     rep = ImportReport(format=NAME, time_source="PX4 microseconds since boot: timestamp_sample where logged, "
                                                  "else timestamp")
     rep.notes.extend(dict.fromkeys(line.strip() for line in printed.splitlines() if line.strip()))
-    _scan_framing(p, ulog, rep)
+    framing_issues = _report_framing(fr, rep)
     for key, msgs in ulog.msg_info_multiple_dict.items():
         chars = sum(len(str(part)) for m in msgs for part in m)
         rep.notes.append(f"info '{key}': {len(msgs)} message(s), {chars} characters (not kept)")
@@ -70,6 +67,11 @@ def read(path: Path, options: ImportOptions) -> Flight:
                              + (f" (the last {rep.truncated_tail_bytes} bytes are an incomplete message)"
                                 if rep.truncated_tail_bytes else ""))
     series = _series(tp, ulog.initial_parameters, rep)
+    lost_topics = {s.name: s.undecodable for s in fr.subscriptions.values() if s.undecodable}
+    for what, why in rep.unavailable.items():
+        named = [f"{n} ({w})" for n, w in lost_topics.items() if n in why]
+        if named:
+            rep.unavailable[what] = f"{why}; logged but not decodable: {', '.join(named)}"
     if not series:
         raise MissingDataError(f"{p}: no IMU, odometry, motor, thrust or battery topic found; "
                                f"logged topics: {tp.summary()}")
@@ -83,7 +85,7 @@ def read(path: Path, options: ImportOptions) -> Flight:
     meta = FlightMeta(t0_ns=t0_us * 1000, clock=CLOCK, name=p.stem,
                       sources=(Source(str(p), sha256_of(p), NAME, __name__, IMPORTER_VERSION),),
                       params=_params(ulog, t0_us))
-    flight = Flight(meta, streams).add_issues(*_dropout_issues(ulog, t0_us, rep))
+    flight = Flight(meta, streams).add_issues(*framing_issues, *_dropout_issues(ulog, t0_us, rep))
     unlocated = bool(ulog.file_corruption) and not rep.lost_bytes
     if unlocated:
         rep.notes.append("pyulog detected corrupt data (message sizes or ids); the damaged messages were skipped")
@@ -95,78 +97,70 @@ def read(path: Path, options: ImportOptions) -> Flight:
     return with_segments(flight, landed=landed_s)
 
 
-def _parse(p: Path) -> tuple[Any, str]:
-    """pyulog's parse of the whole file, with what it printed (warnings about corruption)."""
+def _parse(p: Path) -> tuple[Any, ulog_frame.Framing, str]:
+    """pyulog's parse of the repaired copy of the file, the framing, and what pyulog printed."""
     try:
         import pyulog
     except ImportError as e:
         raise MissingDependencyError("reading ULog needs pyulog: pip install pyulog") from e
-    out = io.StringIO()
     try:
-        with open(p, "rb") as fh, contextlib.redirect_stdout(out):
-            ulog = pyulog.ULog(fh, disable_str_exceptions=True)
-    except pyulog.ULogException as e:
-        raise FormatError(p, f"not a readable ULog: {e}") from e
+        buf = p.read_bytes()
     except (OSError, MemoryError) as e:
         raise FormatError(p, f"cannot read the file: {e}") from e
-    except Exception as e:  # pyulog raises many kinds on corrupt definitions; the adapter boundary is here
+    if len(buf) < 16 or buf[:7] != MAGIC:
+        raise FormatError(p, f"not a ULog: expected the 16-byte header starting {MAGIC!r}, found "
+                             f"{len(buf)} byte(s) starting {bytes(buf[:7])!r}", offset=0)
+    fr = ulog_frame.frame(buf)
+    out = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out):
+            ulog = pyulog.ULog(io.BytesIO(fr.data), disable_str_exceptions=True)
+    except pyulog.ULogException as e:
+        raise FormatError(p, f"not a readable ULog: {e}") from e
+    except Exception as e:  # the adapter boundary: whatever pyulog raises on what framing let through
         raise FormatError(p, f"ULog definitions are corrupt; pyulog failed with {type(e).__name__}: {e}") from e
-    return ulog, out.getvalue()
+    return ulog, fr, out.getvalue()
 
 
-def _scan_framing(p: Path, ulog: Any, rep: ImportReport) -> None:
-    """Walk the message headers to find what pyulog skips with at most a printed warning: an incomplete
-    last message (truncation), bytes between a framing error and the next sync marker, data messages of an
-    unknown id or the wrong size, and data messages inside appended sections (pyulog does not read them)."""
-    sizes = _data_sizes(ulog)
-    with open(p, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-        n = len(buf)
-        appended = sorted(o for o in getattr(ulog, "_appended_offsets", []) if 16 < o < n)
-        rep.layout = f"ULog v{buf[7]}" + (f", data appended at byte(s) {appended}" if appended else "")
-        in_appended = False
-        pos, subs = 16, {}
-        while pos + 3 <= n:
-            if appended and pos >= appended[0]:
-                appended.pop(0)
-                in_appended = True
-                continue
-            size, typ = struct.unpack_from("<HB", buf, pos)
-            end = pos + 3 + size
-            if appended and end > appended[0]:
-                _lose(rep, pos, appended[0], "incomplete message before appended data")
-                pos = appended.pop(0)
-                in_appended = True
-                continue
-            if typ not in _TYPES and (typ == 0 or size == 0 or size > 10000):
-                nxt = buf.find(SYNC, pos + 1)
-                resume = ([nxt + len(SYNC)] if nxt >= 0 else []) + appended[:1]
-                stop = min(resume) if resume else n
-                _lose(rep, pos, stop, "message framing lost" + ("" if resume else " to the end of the file; "
-                                                                 "pyulog recovered what it could by scanning"))
-                pos = stop
-                continue
-            if end > n:
-                rep.truncated_tail_bytes = n - pos
-                break
-            if typ == ord("A") and size >= 3:
-                name = bytes(buf[pos + 6:end]).decode("utf-8", "replace")
-                subs[struct.unpack_from("<H", buf, pos + 4)[0]] = sizes.get(name, -1)
-            elif typ == ord("D") and size >= 2:
-                want = subs.get(struct.unpack_from("<H", buf, pos + 3)[0])
-                if want is None:
-                    _lose(rep, pos, end, "data message for an unknown message id")
-                elif want >= 0 and size - 2 != want:
-                    _lose(rep, pos, end, "data message of the wrong size for its message id")
-                elif in_appended:
-                    _lose(rep, pos, end, "data message in an appended section (not read)")
-            elif typ not in _TYPES:
-                rep.skip("message of an unknown type")
-            pos = end
-        if len(rep.lost_bytes) > 100:
-            total = sum(x["end"] - x["start"] for x in rep.lost_bytes)
-            first = rep.lost_bytes[0]
-            rep.lost_bytes[:] = [first, {"start": first["start"], "end": rep.lost_bytes[-1]["end"],
-                                         "reason": f"{len(rep.lost_bytes)} damaged regions, {total} bytes in all"}]
+def _report_framing(fr: ulog_frame.Framing, rep: ImportReport) -> list[Issue]:
+    """Lost ranges and the truncated tail into ``rep``; damaged definitions, topics that cannot be decoded
+    and data of unknown ids as notes and as the returned issues."""
+    issues = []
+    rep.layout = f"ULog v{fr.data[7]}" + (
+        f", data appended at byte(s) {fr.appended}" if fr.appended else "")
+    for start, end, reason in fr.lost:
+        _lose(rep, start, end, reason)
+    rep.truncated_tail_bytes = fr.truncated_tail
+    for reason, count in fr.skipped.items():
+        rep.skip(reason, count)
+    for what in fr.lost_definitions:
+        issues.append(Issue("lost_definitions", f"definitions damaged, {what} (names found in the damaged "
+                                                f"bytes)", "file"))
+    for mid, sub in sorted(fr.subscriptions.items()):
+        if sub.undecodable:
+            issues.append(Issue("undecodable", f"topic {sub.name}[{sub.multi_id}] (msg id {mid}) not decoded: "
+                                               f"{sub.undecodable}; {sub.messages} data message(s), {sub.bytes} "
+                                               f"bytes skipped", sub.name))
+    unknown: dict[int, list[int]] = {}
+    for mid, size in fr.unknown_ids:
+        unknown.setdefault(mid, []).append(size)
+    subscribed = {s.name for s in fr.subscriptions.values()}
+    for mid, sizes in sorted(unknown.items())[:_MAX_LISTED]:
+        like = ulog_frame.size_matches(fr.formats, subscribed, max(set(sizes), key=sizes.count) - 5)
+        issues.append(Issue("unknown_id", f"msg id {mid}: {len(sizes)} data message(s), {sum(sizes)} bytes with "
+                                          f"no subscription (its subscription message was lost or never written)"
+                                          + (f"; their size fits the unsubscribed format(s) {', '.join(like)}"
+                                             if like else ""), "file"))
+    by_reason: dict[str, list[dict[str, Any]]] = {}
+    for x in rep.lost_bytes:
+        by_reason.setdefault(x["reason"], []).append(x)
+    if any(len(v) > _MAX_LISTED for v in by_reason.values()):
+        rep.lost_bytes[:] = sorted((x for v in by_reason.values() for x in (v if len(v) <= _MAX_LISTED else [
+            v[0], {"start": v[0]["start"], "end": v[-1]["end"],
+                   "reason": f"{len(v)} ranges, {sum(y['end'] - y['start'] for y in v)} bytes in all, "
+                             f"between these offsets: {v[0]['reason']}"}])), key=lambda x: x["start"])
+    rep.notes.extend(f"{i.kind}: {i.message}" for i in issues)
+    return issues
 
 
 def _lose(rep: ImportReport, start: int, end: int, reason: str) -> None:
@@ -178,35 +172,6 @@ def _lose(rep: ImportReport, start: int, end: int, reason: str) -> None:
         rep.lose(start, end, reason)
     if reason.startswith("data message"):
         rep.skip(reason)
-
-
-def _data_sizes(ulog: Any) -> dict[str, int]:
-    """Payload size (after the 2-byte id) pyulog accepts for each format: trailing padding stripped."""
-    import pyulog
-
-    formats = ulog.message_formats
-
-    def size(name: str, depth: int = 0) -> int:
-        if depth > 16:
-            raise RecursionError(name)
-        total = 0
-        for typ, count, _ in formats[name].fields:
-            one = (pyulog.ULog.get_field_size(typ) if typ in pyulog.ULog._UNPACK_TYPES
-                   else size(typ, depth + 1))
-            total += one * max(count, 1)
-        return total
-
-    out = {}
-    for name, fmt in formats.items():
-        fields = list(fmt.fields)
-        while fields and fields[-1][2].startswith("_padding"):
-            fields.pop()
-        try:
-            out[name] = sum((pyulog.ULog.get_field_size(t) if t in pyulog.ULog._UNPACK_TYPES else size(t))
-                            * max(c, 1) for t, c, _ in fields)
-        except (KeyError, RecursionError):
-            continue
-    return out
 
 
 def _series(tp: px4.Topics, params: dict[str, Any], rep: ImportReport) -> dict[str, px4.Series]:
