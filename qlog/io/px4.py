@@ -142,6 +142,11 @@ def source_attrs(d: Any, time_field: str) -> dict[str, Any]:
 
 # --- IMU ---------------------------------------------------------------------------------------------------
 
+RELATIVE_TIMESTAMP_INVALID = 2147483647
+"""PX4 msg/SensorCombined.msg: a relative timestamp with this value means the sensor values are invalid."""
+ACCEL_MAX_GAP_PERIODS = 2.5
+"""sensor_combined accel is interpolated to a gyro stamp only across a gap of at most this many periods."""
+
 IMU_PRIORITY = ("sensor_combined", "vehicle_imu", "sensor_gyro")
 """Preference among IMU topics of (nearly) the same rate."""
 
@@ -155,15 +160,7 @@ def imu_candidates(tp: Topics) -> dict[str, tuple[Series, ImportReport]]:
     rep = ImportReport()
     d = tp.pick("sensor_combined", rep=rep)
     if has(d, "gyro_rad[0]", "accelerometer_m_s2[0]"):
-        t, tf = stamps(d)
-        s = make_series("sensor_combined", t, {"gyro_b_rad_s": rot.frd_to_flu(vec(d, "gyro_rad[%d]")),
-                                               "accel_b_m_s2": rot.frd_to_flu(vec(d, "accelerometer_m_s2[%d]"))},
-                        source_attrs(d, tf), rep)
-        rel = d.data.get("accelerometer_timestamp_relative")
-        if s is not None and rel is not None:
-            rel = rel[(rel != 2147483647)]
-            if rel.size and np.any(rel != 0):
-                s.attrs["accel_offset_us_median"] = float(np.median(rel))
+        s = _sensor_combined(d, rep)
         if s is not None:
             out["sensor_combined"] = (s, rep)
     rep = ImportReport()
@@ -195,6 +192,40 @@ def imu_candidates(tp: Topics) -> dict[str, tuple[Series, ImportReport]]:
     return out
 
 
+def _sensor_combined(d: Any, rep: ImportReport) -> Series | None:
+    """Gyro at ``timestamp``; accel at ``timestamp + accelerometer_timestamp_relative``, interpolated to the
+    gyro stamps when the two differ (PX4 msg/SensorCombined.msg)."""
+    t, tf = stamps(d)
+    gyro = rot.frd_to_flu(vec(d, "gyro_rad[%d]"))
+    accel = rot.frd_to_flu(vec(d, "accelerometer_m_s2[%d]"))
+    rel = d.data.get("accelerometer_timestamp_relative")
+    attrs = source_attrs(d, tf)
+    if rel is None or not np.any(rel):
+        if rel is not None:
+            rep.conversions.append("sensor_combined: accelerometer_timestamp_relative is 0 throughout; accel and "
+                                   "gyro share the stamps")
+        return make_series("sensor_combined", t, {"gyro_b_rad_s": gyro, "accel_b_m_s2": accel}, attrs, rep)
+    rel = np.asarray(rel, dtype=np.int64)
+    valid = rel != RELATIVE_TIMESTAMP_INVALID
+    rep.skip("sensor_combined: no accelerometer sample (accelerometer_timestamp_relative invalid)",
+             int(np.count_nonzero(~valid)))
+    g = make_series("sensor_combined", t, {"gyro_b_rad_s": gyro}, attrs, rep)
+    acc = make_series("sensor_combined accel", t + rel, {"accel_b_m_s2": accel},
+                      {**attrs, "time_field": f"{tf} + accelerometer_timestamp_relative"}, rep, keep=valid)
+    if g is None or acc is None:
+        return None
+    med = float(np.median(rel[valid])) if np.any(valid) else 0.0
+    s = _with_accel(g, acc, "sensor_combined", rep, max_gap_factor=ACCEL_MAX_GAP_PERIODS)
+    if s is not None and "accel_b_m_s2" in s.fields:
+        s.attrs["accel_time_field"] = "timestamp + accelerometer_timestamp_relative"
+        s.attrs["accel_offset_us_median"] = med
+        rep.conversions[-1] = (f"sensor_combined: accelerometer stamped timestamp + accelerometer_timestamp_relative "
+                               f"(median {med:g} us, {int(np.count_nonzero(~valid))} row(s) without an accel "
+                               f"sample), linearly interpolated to the gyro stamps")
+        return s
+    return None
+
+
 def _sensor_accel(d: Any, rep: ImportReport) -> Series | None:
     if not has(d, "x", "y", "z"):
         return None
@@ -202,12 +233,21 @@ def _sensor_accel(d: Any, rep: ImportReport) -> Series | None:
     return make_series("sensor_accel", t, {"accel_b_m_s2": rot.frd_to_flu(vec(d, "x,y,z"))}, source_attrs(d, tf), rep)
 
 
-def _with_accel(gyro: Series, acc: Series, what: str, rep: ImportReport) -> Series | None:
-    """Gyro series plus accel linearly interpolated to the gyro stamps (only where accel brackets them)."""
+def _with_accel(gyro: Series, acc: Series, what: str, rep: ImportReport,
+                max_gap_factor: float | None = None) -> Series | None:
+    """Gyro series plus accel linearly interpolated to the gyro stamps (only where accel brackets them and,
+    with ``max_gap_factor``, the bracketing accel samples are at most that many median periods apart)."""
     if len(acc) < 2:
         return gyro
     ok = (gyro.t_us >= acc.t_us[0]) & (gyro.t_us <= acc.t_us[-1])
     rep.skip(f"{what}: gyro sample outside the accelerometer's time range", int(np.count_nonzero(~ok)))
+    if max_gap_factor is not None:
+        i = np.clip(np.searchsorted(acc.t_us, gyro.t_us, side="right"), 1, len(acc) - 1)
+        span = acc.t_us[i] - acc.t_us[i - 1]
+        exact = acc.t_us[i - 1] == gyro.t_us
+        wide = ok & ~exact & (span > max_gap_factor * float(np.median(np.diff(acc.t_us))))
+        rep.skip(f"{what}: gyro sample in a gap of the accelerometer", int(np.count_nonzero(wide)))
+        ok &= ~wide
     if not np.any(ok):
         return gyro
     t = gyro.t_us[ok]

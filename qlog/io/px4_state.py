@@ -48,27 +48,34 @@ def _interp(t_new: np.ndarray, t: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t_new, t, x[:, j]) for j in range(x.shape[1])], 1)
 
 
-def odometry(tp: Topics, rep: ImportReport) -> dict[str, Series]:
+def odometry(tp: Topics, rep: ImportReport, suffix: str = "") -> dict[str, Series]:
     """``odometry`` at the vehicle_local_position stamps (attitude slerped, rates interpolated to them) and
-    ``odometry_att`` at the vehicle_attitude rate (attitude and body rates only)."""
+    ``odometry_att`` at the vehicle_attitude rate (attitude and body rates only).
+
+    suffix : topic and stream name suffix; ``"_groundtruth"`` reads PX4 SITL's vehicle_*_groundtruth topics
+        into ``odometry_groundtruth`` and ``odometry_groundtruth_att``
+    """
     out: dict[str, Series] = {}
-    att = _attitude(tp.pick("vehicle_attitude"), rep)
-    rates = _rates(tp, att, rep)
+    base = "odometry" + suffix
+    att_topic, lp_topic = "vehicle_attitude" + suffix, "vehicle_local_position" + suffix
+    att = _attitude(tp.pick(att_topic), rep)
+    rates = _rates(tp, suffix, rep)
     gap = ATTITUDE_MAX_GAP_S * 1e6
-    lp = tp.pick("vehicle_local_position")
+    lp = tp.pick(lp_topic)
     pos = None
     if has(lp, "x", "y", "z", "vx", "vy", "vz"):
         t, tf = stamps(lp)
         fields = {"pos_w_m": rot.ned_to_enu(vec(lp, "x,y,z")), "vel_w_m_s": rot.ned_to_enu(vec(lp, "vx,vy,vz"))}
-        pos = make_series("vehicle_local_position", t, fields, source_attrs(lp, tf), rep)
+        pos = make_series(lp_topic, t, fields, source_attrs(lp, tf), rep)
         if pos is not None:
+            rep.conversions.append(f"{lp_topic} x, y, z, vx, vy, vz NED -> ENU: (n, e, d) -> (e, n, -d)")
             for flag in ("xy_valid", "z_valid", "v_xy_valid", "v_z_valid"):
                 if flag in lp.data:
                     frac = float(np.mean(lp.data[flag] != 0))
                     pos.attrs[f"{flag}_fraction"] = round(frac, 4)
                     if frac < 1.0:
-                        rep.notes.append(f"vehicle_local_position: {flag} false in {100 * (1 - frac):.1f} % of "
-                                         f"samples (kept; see odometry attrs)")
+                        rep.notes.append(f"{lp_topic}: {flag} false in {100 * (1 - frac):.1f} % of "
+                                         f"samples (kept; see {base} attrs)")
     if pos is not None:
         keep = np.ones(len(pos), dtype=bool)
         extra: dict[str, np.ndarray] = {}
@@ -77,24 +84,23 @@ def odometry(tp: Topics, rep: ImportReport) -> dict[str, Series]:
                 continue
             ok = _bracketed(pos.t_us, src.t_us, gap)
             if np.mean(ok) < 0.5:
-                rep.notes.append(f"odometry: {what} covers only {100 * np.mean(ok):.0f} % of the position stamps; "
-                                 f"left out of 'odometry' (see 'odometry_att')")
+                rep.notes.append(f"{base}: {what} covers only {100 * np.mean(ok):.0f} % of the position stamps; "
+                                 f"left out of '{base}' (see '{base}_att')")
                 continue
             keep &= ok
             extra[key] = (rot.slerp(pos.t_us, src.t_us, src.fields[key]) if key == "q_wb"
                           else _interp(pos.t_us, src.t_us, src.fields[key]))
-        rep.skip(f"vehicle_local_position: no attitude/rates within {ATTITUDE_MAX_GAP_S} s",
-                 int(np.count_nonzero(~keep)))
+        rep.skip(f"{lp_topic}: no attitude/rates within {ATTITUDE_MAX_GAP_S} s", int(np.count_nonzero(~keep)))
         if np.any(keep):
             fields = {k: v[keep] for k, v in {**pos.fields, **extra}.items()}
-            attrs = {**pos.attrs, "vel_derived": False, "rate_derived": False, "stamps": "vehicle_local_position"}
+            attrs = {**pos.attrs, "vel_derived": False, "rate_derived": False, "stamps": lp_topic}
             if att is not None:
                 attrs["attitude_source"] = att.attrs["source"]
             if rates is not None:
                 attrs["rate_source"] = rates.attrs["source"]
-            out["odometry"] = Series(pos.t_us[keep], fields, attrs, pos.duplicates, pos.out_of_order)
+            out[base] = Series(pos.t_us[keep], fields, attrs, pos.duplicates, pos.out_of_order)
             if "q_wb" in extra:
-                rep.conversions.append("odometry: vehicle_attitude slerped to the vehicle_local_position stamps")
+                rep.conversions.append(f"{base}: {att_topic} slerped to the {lp_topic} stamps")
     if att is not None:
         fields = {"q_wb": att.fields["q_wb"]}
         keep = np.ones(len(att), dtype=bool)
@@ -103,12 +109,12 @@ def odometry(tp: Topics, rep: ImportReport) -> dict[str, Series]:
             if np.mean(ok) >= 0.5:
                 keep = ok
                 fields["rate_b_rad_s"] = _interp(att.t_us, rates.t_us, rates.fields["rate_b_rad_s"])
-                rep.skip(f"vehicle_attitude: no body rates within {ATTITUDE_MAX_GAP_S} s", int(np.count_nonzero(~ok)))
+                rep.skip(f"{att_topic}: no body rates within {ATTITUDE_MAX_GAP_S} s", int(np.count_nonzero(~ok)))
         if np.any(keep):
-            attrs = {**att.attrs, "rate_derived": False, "stamps": "vehicle_attitude"}
+            attrs = {**att.attrs, "rate_derived": False, "stamps": att_topic}
             if "rate_b_rad_s" in fields:
                 attrs["rate_source"] = rates.attrs["source"]
-            name = "odometry_att" if "odometry" in out else "odometry"
+            name = f"{base}_att" if base in out else base
             out[name] = Series(att.t_us[keep], {k: v[keep] for k, v in fields.items()}, attrs,
                                att.duplicates, att.out_of_order)
     return out
@@ -121,25 +127,25 @@ def _attitude(d: Any, rep: ImportReport) -> Series | None:
     q = vec(d, "q[%d]", 4)
     norm = np.linalg.norm(q, axis=1)
     ok = np.isfinite(norm) & (norm > 0.5) & (norm < 1.5)
-    rep.skip("vehicle_attitude: not a unit quaternion", int(np.count_nonzero(~ok & np.isfinite(norm))))
+    rep.skip(f"{d.name}: not a unit quaternion", int(np.count_nonzero(~ok & np.isfinite(norm))))
     q = np.where(ok[:, None], q, np.array([1.0, 0, 0, 0]))
-    s = make_series("vehicle_attitude", t, {"q_wb": rot.q_ned_frd_to_enu_flu(q)}, source_attrs(d, tf), rep, keep=ok)
+    s = make_series(d.name, t, {"q_wb": rot.q_ned_frd_to_enu_flu(q)}, source_attrs(d, tf), rep, keep=ok)
     if s is not None:
-        rep.conversions.append("vehicle_attitude q (NED<-FRD) -> q_wb (ENU<-FLU): Q_ENU_NED * q * Q_FRD_FLU")
+        rep.conversions.append(f"{d.name} q (NED<-FRD) -> q_wb (ENU<-FLU): Q_ENU_NED * q * Q_FRD_FLU")
     return s
 
 
-def _rates(tp: Topics, att: Series | None, rep: ImportReport) -> Series | None:
+def _rates(tp: Topics, suffix: str, rep: ImportReport) -> Series | None:
     """Body rates FLU: vehicle_angular_velocity, else the rollspeed/pitchspeed/yawspeed of old vehicle_attitude."""
-    d = tp.pick("vehicle_angular_velocity")
+    d = tp.pick("vehicle_angular_velocity" + suffix)
     if has(d, "xyz[0]"):
         t, tf = stamps(d)
-        return make_series("vehicle_angular_velocity", t, {"rate_b_rad_s": rot.frd_to_flu(vec(d, "xyz[%d]"))},
+        return make_series(d.name, t, {"rate_b_rad_s": rot.frd_to_flu(vec(d, "xyz[%d]"))},
                            source_attrs(d, tf), rep)
-    d = tp.pick("vehicle_attitude")
+    d = tp.pick("vehicle_attitude" + suffix)
     if has(d, "rollspeed", "pitchspeed", "yawspeed"):
         t, tf = stamps(d)
-        return make_series("vehicle_attitude rates", t,
+        return make_series(f"{d.name} rates", t,
                            {"rate_b_rad_s": rot.frd_to_flu(vec(d, "rollspeed,pitchspeed,yawspeed"))},
                            source_attrs(d, tf), rep)
     return None

@@ -63,9 +63,14 @@ def read(path: Path, options: ImportOptions) -> Flight:
         rep.notes.append(f"info '{key}': {len(msgs)} message(s), {chars} characters (not kept)")
     tp = px4.Topics(ulog.data_list, rep, options.mapping)
     if not tp.by_name:
+        damage = [f"bytes {x['start']}..{x['end']} {x['reason']}" for x in rep.lost_bytes[:2]]
+        if rep.truncated_tail_bytes:
+            damage.append(f"the last {rep.truncated_tail_bytes} bytes are an incomplete message")
+        undecodable = sorted({s.name for s in fr.subscriptions.values() if s.undecodable})
+        if undecodable:
+            damage.append(f"topics without a usable format: {', '.join(undecodable[:5])}")
         raise FormatError(p, "no data messages could be read from this ULog"
-                             + (f" (the last {rep.truncated_tail_bytes} bytes are an incomplete message)"
-                                if rep.truncated_tail_bytes else ""))
+                             + (f" ({'; '.join(damage)})" if damage else ""))
     series = _series(tp, ulog.initial_parameters, rep)
     lost_topics = {s.name: s.undecodable for s in fr.subscriptions.values() if s.undecodable}
     for what, why in rep.unavailable.items():
@@ -188,10 +193,14 @@ def _series(tp: px4.Topics, params: dict[str, Any], rep: ImportReport) -> dict[s
         if s is not None:
             out[name] = s
             rep.conversions.append(f"{s.attrs['source']} FRD -> FLU -> {name}")
-    odo = px4_state.odometry(tp, rep)
-    if odo:
-        rep.conversions.append("vehicle_local_position x, y, z, vx, vy, vz NED -> ENU: (n, e, d) -> (e, n, -d)")
-    out.update(odo)
+    out.update(px4_state.odometry(tp, rep))
+    truth = px4_state.odometry(tp, rep, suffix="_groundtruth")
+    out.update(truth)
+    if "vehicle_global_position_groundtruth" in tp.by_name:
+        rep.notes.append("vehicle_global_position_groundtruth (lat, lon, alt) not converted: "
+                         + ("the local groundtruth position is in 'odometry_groundtruth'" if "odometry_groundtruth"
+                            in truth and "pos_w_m" in truth["odometry_groundtruth"].fields
+                            else "no local groundtruth position to pair it with"))
     n_rotors = px4_state.rotor_count(params, rep)
     rpm = px4_state.esc_rpm(tp, rep)
     cmd = px4_state.motor_commands(tp, params, n_rotors or (rpm.fields["rpm"].shape[1] if rpm else None), rep)
@@ -241,7 +250,8 @@ def _dropout_issues(ulog: Any, t0_us: int, rep: ImportReport) -> list[Issue]:
     total = sum(ms for _, ms in drops)
     rep.notes.append(f"logger dropouts: {len(drops)}, {total} ms in all (data the logger could not write)")
     drops = [(t, ms) for t, ms in drops if ms > 0]
-    issues = [Issue("dropout", f"logger dropped {ms} ms of data", f"t = {(t - t0_us) * 1e-6:.3f} s")
+    issues = [Issue("dropout", f"logger dropped {ms} ms of data",
+                    f"t = {(t - t0_us) * 1e-6:.3f}..{(t - t0_us) * 1e-6 + ms * 1e-3:.3f} s")
               for t, ms in drops[:_MAX_DROPOUT_ISSUES]]
     if len(drops) > _MAX_DROPOUT_ISSUES:
         issues.append(Issue("dropout", f"{len(drops) - _MAX_DROPOUT_ISSUES} more dropouts not listed", "file"))

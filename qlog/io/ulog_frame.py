@@ -170,12 +170,14 @@ class _Framer:
         lo = _MIN_SIZE.get(typ)
         if lo is None or size < lo or size != _FIXED_SIZE.get(typ, size) or (typ == 66 and pos != 16):
             return "bad", end
+        if typ == 68:  # D
+            sub = self.subs.get(struct.unpack_from("<H", buf, pos + 3)[0]) if pos + 5 <= self.n else None
+            known = sub is not None and not sub.undecodable
+            if known and not sub.lo <= size - 2 <= sub.hi:
+                return ("bad" if end > self.n else "soft"), end
+            return ("tail" if end > self.n else "ok" if known else "soft"), end
         if end > self.n:
             return "tail", end
-        if typ == 68:  # D
-            sub = self.subs.get(struct.unpack_from("<H", buf, pos + 3)[0])
-            ok = sub is not None and not sub.undecodable and sub.lo <= size - 2 <= sub.hi
-            return ("ok" if ok else "soft"), end
         p = bytes(buf[pos + 3:end])
         if typ == 83:  # S
             ok = p == SYNC
@@ -193,9 +195,13 @@ class _Framer:
             ok = True
         return ("ok" if ok else "soft"), end
 
-    def follows(self, p: int, need: int, limit: int) -> bool:
-        """``need`` valid messages (or the end of the section) follow from ``p``."""
+    def follows(self, p: int, need: int, limit: int, after: int | None = None) -> bool:
+        """``need`` valid messages (or the end of the section) follow from ``p`` (the end of the message at
+        ``after``); data of ids subscribed on the way count as valid."""
         soft = 0
+        pending = set()
+        if after is not None and self.buf[after + 2] == 65:
+            pending.add(struct.unpack_from("<H", self.buf, after + 4)[0])
         while need > 0:
             if p >= limit:
                 return p == limit
@@ -204,7 +210,10 @@ class _Framer:
                 return True
             if kind == "bad":
                 return False
-            if kind == "soft":
+            typ = self.buf[p + 2]
+            if kind == "ok" and typ == 65:
+                pending.add(struct.unpack_from("<H", self.buf, p + 4)[0])
+            if kind == "soft" and not (typ == 68 and struct.unpack_from("<H", self.buf, p + 3)[0] in pending):
                 soft += 1
                 if soft > _MAX_SOFT:
                     return False
@@ -221,7 +230,7 @@ class _Framer:
             window = np.frombuffer(self.buf, dtype=np.uint8, count=stop - pos, offset=pos)
             for c in (np.flatnonzero(_TYPE_LUT[window[2:]]) + pos).tolist():
                 kind, end = self.check(c)
-                if kind == "ok" and end <= limit and self.follows(end, 2, limit):
+                if kind == "ok" and end <= limit and self.follows(end, 2, limit, after=c):
                     return c
             pos = stop - 2
         return limit
@@ -265,7 +274,7 @@ class _Framer:
                 self.lose(pos, q, "message framing lost")
                 pos = q
                 continue
-            if self.follows(end, 1, limit):
+            if self.follows(end, 1, limit, after=pos):
                 self.accept(pos, end, kind)
                 if pos == 16:
                     bounds = sorted({o for o in res.appended if end < o < self.n})

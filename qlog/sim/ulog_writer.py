@@ -80,7 +80,8 @@ def _vec_cols(name: str, a: np.ndarray) -> dict[str, np.ndarray]:
     return {f"{name}[{i}]": a[:, i] for i in range(a.shape[1])}
 
 
-def _topics(flight: Flight, t0_us: int, fifo_samples: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _topics(flight: Flight, t0_us: int, fifo_samples: int,
+            accel_relative_us: np.ndarray | int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """topic -> (timestamps us (N,), structured rows (N,))."""
     def us(s) -> np.ndarray:
         return t0_us + np.round(s.t_s * 1e6).astype(np.int64)
@@ -89,7 +90,7 @@ def _topics(flight: Flight, t0_us: int, fifo_samples: int) -> dict[str, tuple[np
     imu = flight.imu
     if imu is not None:
         t = us(imu)
-        cols = {"timestamp": t}
+        cols = {"timestamp": t, "accelerometer_timestamp_relative": accel_relative_us}
         if imu.gyro_b_rad_s is not None:
             cols.update(_vec_cols("gyro_rad", rot.frd_to_flu(imu.gyro_b_rad_s)))
         if imu.accel_b_m_s2 is not None:
@@ -108,21 +109,23 @@ def _topics(flight: Flight, t0_us: int, fifo_samples: int) -> dict[str, tuple[np
             q[:, :fifo_samples] = np.round(g[:, :, j] / scale).astype(np.int16)
             cols.update(_vec_cols(ax, q))
         out["sensor_gyro_fifo"] = (t[:, -1], _rows("sensor_gyro_fifo", cols, n))
-    o = flight.odometry
-    if o is not None:
+    for stream, suffix in (("odometry", ""), ("odometry_groundtruth", "_groundtruth")):
+        o = flight.get(stream)
+        if o is None:
+            continue
         t = us(o)
         if o.pos_w_m is not None and o.vel_w_m_s is not None:
             p, v = rot.ned_to_enu(o.pos_w_m), rot.ned_to_enu(o.vel_w_m_s)
             cols = {"timestamp": t, "timestamp_sample": t, "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
                     "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2], "xy_valid": 1, "z_valid": 1, "v_xy_valid": 1,
                     "v_z_valid": 1}
-            out["vehicle_local_position"] = (t, _rows("vehicle_local_position", cols, len(t)))
+            out["vehicle_local_position" + suffix] = (t, _rows("vehicle_local_position", cols, len(t)))
         if o.q_wb is not None:
             cols = {"timestamp": t, "timestamp_sample": t, **_vec_cols("q", rot.q_ned_frd_to_enu_flu(o.q_wb))}
-            out["vehicle_attitude"] = (t, _rows("vehicle_attitude", cols, len(t)))
+            out["vehicle_attitude" + suffix] = (t, _rows("vehicle_attitude", cols, len(t)))
         if o.rate_b_rad_s is not None:
             cols = {"timestamp": t, "timestamp_sample": t, **_vec_cols("xyz", rot.frd_to_flu(o.rate_b_rad_s))}
-            out["vehicle_angular_velocity"] = (t, _rows("vehicle_angular_velocity", cols, len(t)))
+            out["vehicle_angular_velocity" + suffix] = (t, _rows("vehicle_angular_velocity", cols, len(t)))
     m = flight.motors
     if m is not None:
         t = us(m)
@@ -156,7 +159,7 @@ def _topics(flight: Flight, t0_us: int, fifo_samples: int) -> dict[str, tuple[np
 def write_ulog(path: str | Path, flight: Flight, *, landed: tuple[np.ndarray, np.ndarray] | None = None,
                params: Mapping[str, int | float] | None = None, info: Mapping[str, str] | None = None,
                dropouts: Iterable[tuple[float, int]] = (), sync_every: int = 200, fifo_samples: int = 0,
-               appended_at: float | None = None) -> Path:
+               appended_at: float | None = None, accel_relative_us: np.ndarray | int = 0) -> Path:
     """Write ``flight`` as a PX4 ULog.
 
     Parameters
@@ -165,15 +168,18 @@ def write_ulog(path: str | Path, flight: Flight, *, landed: tuple[np.ndarray, np
         odometry -> vehicle_local_position / vehicle_attitude / vehicle_angular_velocity, motors rpm ->
         esc_status and command_norm -> actuator_motors, thrust -> vehicle_thrust_setpoint, battery ->
         battery_status. Stamps are ``meta.t0_ns // 1000 + round(t_s * 1e6)`` microseconds.
+        odometry_groundtruth -> the vehicle_*_groundtruth topics of PX4 SITL.
     landed : (t_s (M,), bool (M,)) -> vehicle_land_detected.landed
     params : int values are written as int32_t, others as float
     info : string info messages (``sys_name``, ``ver_hw``, ...)
     dropouts : (t_s, duration_ms) logger dropouts placed among the data at t_s
+    accel_relative_us : sensor_combined accelerometer_timestamp_relative, (N,) or one value: imu row i's
+        accel is the sample at t_i + accel_relative_us[i] (2147483647: no accel sample in that row)
     appended_at : end the data at this t_s with half a message (a crash), then append a hardfault log
         ('M' hardfault_plain) at an offset given in the flag bits (incompat DATA_APPENDED), as PX4 does
     """
     t0_us = int(flight.meta.t0_ns) // 1000
-    topics = _topics(flight, t0_us, fifo_samples)
+    topics = _topics(flight, t0_us, fifo_samples, accel_relative_us)
     if landed is not None:
         t = t0_us + np.round(np.asarray(landed[0]) * 1e6).astype(np.int64)
         topics["vehicle_land_detected"] = (t, _rows("vehicle_land_detected", {"timestamp": t, "landed": landed[1]},
@@ -184,7 +190,7 @@ def write_ulog(path: str | Path, flight: Flight, *, landed: tuple[np.ndarray, np
     defs += _msg("B", bytes(16) + struct.pack("<3Q", 0, 0, 0))
     nested = {n for n in FORMATS if any(f"{n}[" in FORMATS[m] for m in FORMATS)}
     for name in sorted(nested | set(topics)):
-        defs += _msg("F", f"{name}:{FORMATS[name]}".encode())
+        defs += _msg("F", f"{name}:{FORMATS[name.removesuffix('_groundtruth')]}".encode())
     for k, v in {"sys_name": "PX4", "ver_hw": "QLOG_SIM", **(info or {})}.items():
         b = str(v).encode()
         defs += _msg("I", _key_value(f"char[{len(b)}]", k, b))

@@ -297,7 +297,8 @@ REAL = {
         {"streams": {"imu", "imu_filtered", "odometry", "odometry_att", "motors", "motors_command", "thrust",
                       "battery"}, "imu_hz": 250.0, "duration": 31.1, "segments": 1, "param": "IMU_GYRO_DNF_BW"},
     "px4_sitl_tagged_defaultparams_sample.ulg":
-        {"streams": {"imu", "imu_filtered", "odometry", "odometry_att", "thrust", "battery"}, "imu_hz": 250.0,
+        {"streams": {"imu", "imu_filtered", "odometry", "odometry_att", "odometry_groundtruth",
+                     "odometry_groundtruth_att", "thrust", "battery"}, "imu_hz": 250.0,
              "duration": 10.8, "segments": 0, "param": "IMU_GYRO_DNF_HMC"},
 }
 
@@ -362,3 +363,168 @@ def test_real_log_truncated_in_the_air_keeps_the_flight(real, tmp_path):
     (a, b), = f.meta.segments
     assert 16.0 < a < 17.5 and b == pytest.approx(f.t_range_s[1])
     assert "ends airborne" in next(i.message for i in f.meta.issues if i.kind == "segment")
+
+
+# --- damaged definitions, honest status ---------------------------------------------------------------------
+
+def _streams_equal(a: Flight, b: Flight, names) -> None:
+    for name in names:
+        sa, sb = a.get(name), b.get(name)
+        np.testing.assert_array_equal(sa.t_s, sb.t_s)
+        for k, v in sa.arrays().items():
+            np.testing.assert_array_equal(v, sb.arrays()[k])
+
+
+def _delete(data: bytes, at: int, n: int = 24) -> bytes:
+    return data[:at] + data[at + n:]
+
+
+def test_deleted_bytes_in_the_flag_bits_lose_nothing_else(written, tmp_path):
+    """24 bytes gone from the flag-bits message: pyulog refuses the file; everything after it is read."""
+    path, _ = written
+    intact = load(path)
+    bad = tmp_path / "flags.ulg"
+    bad.write_bytes(_delete(path.read_bytes(), 20))
+    f = load(bad)
+    rep = f.meta.report
+    assert rep["status"] == "malformed"
+    assert [(x["start"], x["reason"]) for x in rep["lost_bytes"]] == [(16, "message framing lost")]
+    assert rep["lost_bytes"][0]["end"] < 100
+    assert set(f.streams) == set(intact.streams)
+    _streams_equal(f, intact, intact.streams)
+    assert any(i.kind == "lost_definitions" for i in f.meta.issues)
+
+
+def test_deleted_bytes_in_a_format_lose_only_that_topic(written, tmp_path):
+    path, _ = written
+    data = path.read_bytes()
+    intact = load(path)
+    at = data.index(b"sensor_combined:") + 4  # inside the format message's name
+    bad = tmp_path / "format.ulg"
+    bad.write_bytes(_delete(data, at))
+    f = load(bad)
+    rep = f.meta.report
+    assert rep["status"] == "malformed" and len(rep["lost_bytes"]) == 1
+    assert rep["lost_bytes"][0]["start"] == at - 4 - 3  # the damaged format message, from its header
+    assert "imu" not in f.streams and set(f.streams) == set(intact.streams) - {"imu"}
+    _streams_equal(f, intact, f.streams)
+    und = [i for i in f.meta.issues if i.kind == "undecodable"]
+    assert len(und) == 1 and "sensor_combined" in und[0].message and "format definition" in und[0].message
+    assert "not decodable: sensor_combined" in rep["unavailable"]["imu"]
+    assert rep["skipped_reasons"][next(k for k in rep["skipped_reasons"] if k.startswith("sensor_combined"))] \
+        == len(intact.imu)
+
+
+def test_deleted_bytes_in_a_parameter_lose_that_parameter(written, tmp_path):
+    path, _ = written
+    data = path.read_bytes()
+    intact = load(path)
+    at = data.index(b"MC_ROLLRATE_P") - 9  # the parameter message's header and key
+    bad = tmp_path / "param.ulg"
+    bad.write_bytes(_delete(data, at))
+    f = load(bad)
+    assert f.meta.report["status"] == "malformed"
+    assert "MC_ROLLRATE_P" not in f.meta.params and f.meta.params["IMU_GYRO_DNF_EN"] == 1
+    _streams_equal(f, intact, intact.streams)
+    lost = next(i for i in f.meta.issues if i.kind == "lost_definitions")
+    assert "MC_ROLLRATE" in bytes(data[at:at + 40]).decode("latin-1") and "bytes" in lost.message
+
+
+def test_deleted_subscriptions_are_named_by_size(written, tmp_path):
+    """The subscription of vehicle_attitude is lost: its data are reported with the format their size fits."""
+    path, _ = written
+    data = path.read_bytes()
+    at = data.index(b"vehicle_attitude", data.index(b"A\x00")) - 3
+    bad = tmp_path / "sub.ulg"
+    bad.write_bytes(_delete(data, at, 10))
+    f = load(bad)
+    rep = f.meta.report
+    assert rep["status"] == "malformed"
+    unknown = [i for i in f.meta.issues if i.kind == "unknown_id"]
+    assert len(unknown) == 1 and "vehicle_attitude" in unknown[0].message
+    assert f.odometry.q_wb is None and f.odometry.pos_w_m is not None  # position kept, attitude not invented
+
+
+def test_no_data_names_the_damage(written, tmp_path):
+    path, _ = written
+    data = path.read_bytes()
+    a = data.index(b"sensor_combined:") - 3
+    bad = tmp_path / "nodata.ulg"
+    bad.write_bytes(data[:a] + bytes(data.index(b"D\x00") + 200 - a) + data[data.index(b"D\x00") + 200:])
+    with pytest.raises(FormatError, match=r"bytes \d+\.\.\d+"):
+        load(bad)
+
+
+def test_dropouts_keep_status_and_give_time_ranges(tmp_path):
+    flight, _ = synthetic_flight(duration_s=6.0)
+    f = load(write_ulog(tmp_path / "d.ulg", flight, dropouts=[(4.0, 120)]))
+    assert f.meta.report["status"] == "complete"  # every byte was read; the logger says what it missed
+    (d,) = [i for i in f.meta.issues if i.kind == "dropout"]
+    assert d.where == "t = 4.000..4.120 s"
+
+
+# --- groundtruth and accelerometer stamps -------------------------------------------------------------------
+
+def test_groundtruth_topics_are_their_own_stream(tmp_path):
+    flight, _ = synthetic_flight(duration_s=4.0)
+    est = flight.odometry
+    truth = Odometry(est.t_s[::2], pos_w_m=est.pos_w_m[::2] + 0.5, vel_w_m_s=est.vel_w_m_s[::2],
+                     q_wb=est.q_wb[::2], rate_b_rad_s=est.rate_b_rad_s[::2] * 2)
+    f = load(write_ulog(tmp_path / "gt.ulg", flight.with_streams(odometry_groundtruth=truth)))
+    o, g = f.odometry, f.get("odometry_groundtruth")
+    np.testing.assert_allclose(o.pos_w_m, est.pos_w_m, atol=1e-5)
+    np.testing.assert_allclose(g.pos_w_m, truth.pos_w_m, atol=1e-5)
+    np.testing.assert_allclose(g.rate_b_rad_s, truth.rate_b_rad_s, atol=1e-6)
+    assert g.attrs["source"] == "vehicle_local_position_groundtruth[0]"
+    assert g.attrs["attitude_source"] == "vehicle_attitude_groundtruth[0]"
+    assert o.attrs["attitude_source"] == "vehicle_attitude[0]"
+    assert "odometry_groundtruth_att" in f.streams
+
+
+def test_real_sitl_groundtruth(real):
+    f = load(real("ulog/px4_sitl_tagged_defaultparams_sample.ulg"))
+    g, o = f.get("odometry_groundtruth"), f.odometry
+    assert g.attrs["source"] == "vehicle_local_position_groundtruth[0]" and g.rate_b_rad_s is None
+    assert len(g) == 540 and len(f.get("odometry_groundtruth_att")) == 1078
+    pg = np.stack([np.interp(o.t_s, g.t_s, g.pos_w_m[:, j]) for j in range(3)], 1)
+    assert np.max(np.abs(o.pos_w_m - pg)) < 0.1  # the estimate tracks the simulator's truth
+    q = rot.slerp(o.t_s, g.t_s, g.q_wb)
+    assert np.min(np.abs(np.sum(q * o.q_wb, axis=1))) > 0.999
+    assert any("vehicle_global_position_groundtruth" in n for n in f.meta.report["notes"])
+
+
+def _accel_truth(t: np.ndarray) -> np.ndarray:
+    return np.stack([np.sin(3 * t), np.cos(2 * t), 9.81 + 0.5 * np.sin(t)], 1)
+
+
+def test_sensor_combined_accel_at_its_relative_stamp(tmp_path):
+    """Accel sampled 1.5 ms after the gyro (one row without an accel sample): interpolated to the gyro stamps."""
+    t = np.arange(0.0, 4.0, 0.004)
+    rel = np.full(t.size, 1500, dtype=np.int64)
+    rel[500] = 2147483647
+    gyro = np.stack([np.sin(t), np.cos(t), 0 * t], 1)
+    flight = Flight(FlightMeta(t0_ns=T0_NS), {"imu": Imu(t, gyro_b_rad_s=gyro,
+                                                          accel_b_m_s2=_accel_truth(t + rel * 1e-6))})
+    f = load(write_ulog(tmp_path / "rel.ulg", flight, accel_relative_us=rel))
+    imu = f.imu
+    t_s = imu.t_s + (f.meta.t0_ns - T0_NS) * 1e-9
+    np.testing.assert_allclose(t_s, t[1:], atol=1e-6)  # the first gyro sample precedes every accel sample
+    np.testing.assert_allclose(imu.gyro_b_rad_s, gyro[1:], atol=1e-6)
+    np.testing.assert_allclose(imu.accel_b_m_s2, _accel_truth(t[1:]), atol=2e-5)
+    assert imu.attrs["accel_offset_us_median"] == 1500.0
+    rep = f.meta.report
+    assert any("accelerometer_timestamp_relative (median 1500 us, 1 row(s)" in c for c in rep["conversions"])
+    assert rep["skipped_reasons"]["sensor_combined: no accelerometer sample (accelerometer_timestamp_relative "
+                                  "invalid)"] == 1
+
+
+def test_sensor_combined_accel_gap_drops_gyro_rows(tmp_path):
+    t = np.arange(0.0, 2.0, 0.004)
+    rel = np.zeros(t.size, dtype=np.int64)
+    rel[100:110] = 2147483647
+    rel[0] = 10  # not all zero
+    flight = Flight(FlightMeta(t0_ns=T0_NS), {"imu": Imu(t, gyro_b_rad_s=np.zeros((t.size, 3)),
+                                                          accel_b_m_s2=_accel_truth(t))})
+    f = load(write_ulog(tmp_path / "gap.ulg", flight, accel_relative_us=rel))
+    assert len(f.imu) == t.size - 1 - 10
+    assert f.meta.report["skipped_reasons"]["sensor_combined: gyro sample in a gap of the accelerometer"] == 10
