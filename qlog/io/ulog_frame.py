@@ -4,8 +4,9 @@ pyulog recovers from damage by stepping one byte at a time through the definitio
 or ``C`` byte then ends them early and every later subscription is lost) and by jumping to the next sync
 message in the data section. :func:`frame` walks the messages itself, checks each against what the
 format allows (the formats, subscriptions and sizes read so far), resynchronises after damage at the
-first offset where three valid messages follow each other, and returns a repaired copy that holds only
-whole, valid messages, so that pyulog decodes it without needing recovery of its own.
+first offset where three valid messages follow each other (dropping the message right before the damage
+too unless its check covers all its bytes), and returns a repaired copy that holds only whole, valid
+messages, so that pyulog decodes it without needing recovery of its own.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ _MIN_SIZE = {ord("B"): 40, ord("F"): 3, ord("I"): 2, ord("M"): 3, ord("P"): 2, o
 _FIXED_SIZE = {ord("R"): 2, ord("S"): 8, ord("O"): 2}
 _TYPE_LUT = np.zeros(256, dtype=bool)
 _TYPE_LUT[list(_MIN_SIZE)] = True
+_CHECKED_TO_THE_END = frozenset(b"FAS")
+"""Message types whose check covers every byte: damage that starts inside one fails its check."""
 _MAX_SOFT = 64
 """A lookahead tolerates this many framed messages it cannot check (data of an unknown id) in a row."""
 _WINDOW = 8192
@@ -195,9 +198,10 @@ class _Framer:
             ok = True
         return ("ok" if ok else "soft"), end
 
-    def follows(self, p: int, need: int, limit: int, after: int | None = None) -> bool:
+    def follows(self, p: int, need: int, limit: int, after: int | None = None, lenient: bool = False) -> bool:
         """``need`` valid messages (or the end of the section) follow from ``p`` (the end of the message at
-        ``after``); data of ids subscribed on the way count as valid."""
+        ``after``); data of ids subscribed on the way count as valid, and with ``lenient`` so does a message
+        of a plausible header whose content is damaged (the damage is in it, not before it)."""
         soft = 0
         pending = set()
         if after is not None and self.buf[after + 2] == 65:
@@ -213,6 +217,8 @@ class _Framer:
             typ = self.buf[p + 2]
             if kind == "ok" and typ == 65:
                 pending.add(struct.unpack_from("<H", self.buf, p + 4)[0])
+            if kind == "soft" and lenient and typ != 68:
+                return True
             if kind == "soft" and not (typ == 68 and struct.unpack_from("<H", self.buf, p + 3)[0] in pending):
                 soft += 1
                 if soft > _MAX_SOFT:
@@ -274,18 +280,21 @@ class _Framer:
                 self.lose(pos, q, "message framing lost")
                 pos = q
                 continue
-            if self.follows(end, 1, limit, after=pos):
+            if self.follows(end, 1, limit, after=pos, lenient=True):
                 self.accept(pos, end, kind)
                 if pos == 16:
                     bounds = sorted({o for o in res.appended if end < o < self.n})
                 pos = end
                 continue
+            # No valid message follows: this one's size is wrong, or the damage starts right after it. Unless
+            # its content check covers every byte (formats, subscriptions, syncs), its last bytes may come from
+            # past the damage, so it is dropped with the damaged range.
             q = self.resync(pos + 3, limit)
-            if q < end:
-                self.lose(pos, q, "message framing lost")
-            else:
+            if q >= end and kind == "ok" and self.buf[pos + 2] in _CHECKED_TO_THE_END:
                 self.accept(pos, end, kind)
                 self.lose(end, q, "message framing lost")
+            else:
+                self.lose(pos, q, "message framing lost")
             pos = q
         res.data = b"".join(self.out)
         res.subscriptions = self.subs

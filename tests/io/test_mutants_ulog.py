@@ -67,17 +67,24 @@ def base() -> tuple[bytes, frozenset[int], frozenset[int]]:
 MUTANTS = list(corpus(_intact(), per_kind=8))
 
 
+def _splices_cleanly(data: bytes, starts: frozenset[int], a: int, b: int) -> bool:
+    """Joining the file at byte a to the file at byte b gives whole messages again: both offsets are message
+    boundaries, or the same offset into two messages with the same header and id (a valid message of
+    mixed bytes, which no reader can tell from an intact one)."""
+    if b >= len(data):
+        return a in starts
+    sa, sb = max(s for s in starts if s <= a), max(s for s in starts if s <= b)
+    return a - sa == b - sb and (a == sa or data[sa:sa + 5] == data[sb:sb + 5])
+
+
 def _must_show_damage(m: Mutant, data: bytes, starts: frozenset[int], heads: frozenset[int]) -> bool:
     """Whether the damage is visible to any ULog reader (the format has no checksums: a changed payload
-    byte is not, nor is a cut or a removed / repeated range that falls on message boundaries)."""
+    byte is not, nor is a cut or a removed / repeated range that splices cleanly)."""
     a, b = m.damaged
-    n = len(data)
     if m.kind in ("truncate", "header_only"):
         return a not in starts
-    if m.kind == "delete":
-        return not (a in starts and (b in starts or b == n))
-    if m.kind == "duplicate":
-        return not (a in starts and (b in starts or b == n))
+    if m.kind in ("delete", "duplicate"):
+        return not _splices_cleanly(data, starts, a, b)
     if m.kind == "insert":
         return True
     changed = np.flatnonzero(np.frombuffer(data, np.uint8) != np.frombuffer(m.data, np.uint8))
@@ -101,8 +108,9 @@ def test_ulog_mutant(m: Mutant, base, tmp_path):
     json.dumps(rep, allow_nan=False)
     if _must_show_damage(m, data, starts, heads):
         assert rep["status"] != "complete", f"{m.name}: damage at {m.damaged} not reported"
-    # nothing before the first damaged message is reported lost: those bytes are intact
-    first_damaged = max(s for s in starts if s <= m.damaged[0])
+    # nothing before the damage is reported lost, except the message right before it (its end cannot be told
+    # from damaged bytes, so the importer drops it)
+    first_damaged = max([s for s in starts if s < max(s for s in starts if s <= m.damaged[0])] or [16])
     reported = [x["start"] for x in rep["lost_bytes"]]
     if rep["truncated_tail_bytes"]:
         reported.append(len(m.data) - rep["truncated_tail_bytes"])

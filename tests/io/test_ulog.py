@@ -419,7 +419,7 @@ def test_deleted_bytes_in_a_parameter_lose_that_parameter(written, tmp_path):
     path, _ = written
     data = path.read_bytes()
     intact = load(path)
-    at = data.index(b"MC_ROLLRATE_P") - 9  # the parameter message's header and key
+    at = data.index(b"MC_ROLLRATE_P") + 2  # inside the parameter's name
     bad = tmp_path / "param.ulg"
     bad.write_bytes(_delete(data, at))
     f = load(bad)
@@ -427,7 +427,7 @@ def test_deleted_bytes_in_a_parameter_lose_that_parameter(written, tmp_path):
     assert "MC_ROLLRATE_P" not in f.meta.params and f.meta.params["IMU_GYRO_DNF_EN"] == 1
     _streams_equal(f, intact, intact.streams)
     lost = next(i for i in f.meta.issues if i.kind == "lost_definitions")
-    assert "MC_ROLLRATE" in bytes(data[at:at + 40]).decode("latin-1") and "bytes" in lost.message
+    assert lost.message.startswith(f"definitions damaged, bytes {data.index(b'MC_ROLLRATE_P') - 10}..")
 
 
 def test_deleted_subscriptions_are_named_by_size(written, tmp_path):
