@@ -4,8 +4,11 @@ Streams: ``imu`` (the highest-rate of sensor_combined, vehicle_imu, sensor_gyro 
 ``imu_raw`` (sensor_gyro_fifo / sensor_accel_fifo where logged), ``imu_filtered`` (vehicle_angular_velocity,
 gyro only), ``odometry`` (vehicle_local_position stamps, attitude slerped to them), ``odometry_att``
 (vehicle_attitude rate), ``motors`` (esc_status RPM, else commands), ``motors_command`` (actuator_motors /
-actuator_outputs when RPM is the ``motors`` stream), ``thrust``, ``battery``. The flight's segments
-(take-off to landing) come from vehicle_land_detected.landed.
+actuator_outputs when RPM is the ``motors`` stream), ``thrust``, ``battery``, and from PX4 SITL
+``odometry_groundtruth`` / ``odometry_groundtruth_att`` (the vehicle_*_groundtruth topics). The flight's
+segments (take-off to landing) come from vehicle_land_detected.landed.
+
+:mod:`qlog.io.ulog_frame` frames the file and repairs damage; pyulog decodes the repaired copy.
 """
 
 from __future__ import annotations

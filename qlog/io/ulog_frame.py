@@ -108,6 +108,8 @@ def format_sizes(formats: dict[str, list[tuple[str, int, str]]], name: str) -> t
         hi = size(name, 0)
     except ValueError as e:
         return str(e)
+    if len({f for _, _, f in fields}) < len(fields):
+        return "its format repeats a field name"
     if not any(f == ("uint64_t", 0, "timestamp") for f in fields):
         return "its format has no uint64_t timestamp field"
     lo = hi

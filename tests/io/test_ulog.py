@@ -528,3 +528,17 @@ def test_sensor_combined_accel_gap_drops_gyro_rows(tmp_path):
     f = load(write_ulog(tmp_path / "gap.ulg", flight, accel_relative_us=rel))
     assert len(f.imu) == t.size - 1 - 10
     assert f.meta.report["skipped_reasons"]["sensor_combined: gyro sample in a gap of the accelerometer"] == 10
+
+
+def test_format_sizes_refuse_what_pyulog_cannot_decode():
+    """Formats pyulog would fail on (or recurse forever in) make their topic undecodable instead."""
+    from qlog.io.ulog_frame import format_sizes
+
+    ts = ("uint64_t", 0, "timestamp")
+    assert format_sizes({"a": [ts, ("float", 0, "x"), ("float", 0, "x")]}, "a") == "its format repeats a field name"
+    assert "cycle" in format_sizes({"a": [ts, ("a", 0, "y")]}, "a")
+    assert "no uint64_t timestamp" in format_sizes({"a": [("uint32_t", 0, "timestamp")]}, "a")
+    assert "'b' is not defined" in format_sizes({"a": [ts, ("b", 1, "y")]}, "a")
+    # trailing top-level padding is optional in the data (pyulog strips it), nested types count in full
+    assert format_sizes({"a": [ts, ("b", 2, "y"), ("uint8_t", 3, "_padding0")], "b": [("float", 0, "z")]},
+                        "a") == (16, 19)
