@@ -1,3 +1,3 @@
-from .cli import main
+from qlog.cli import main
 
 main()

@@ -45,12 +45,12 @@ from scipy.interpolate import CubicSpline
 from scipy.optimize import minimize_scalar
 from scipy.signal import butter, sosfiltfilt
 
-from . import rotations as rot
-from .errors import QlogError
-from .flight import Flight, Stream
-from .jsonable import to_jsonable
-from .timebase import contiguous_runs, estimate_rate, map_time, resample, uniform_grid, unmap_time
-from .units import GRAVITY_W_M_S2
+from qlog import rotations as rot
+from qlog.errors import QlogError
+from qlog.flight import Flight, Stream
+from qlog.jsonable import to_jsonable
+from qlog.timebase import contiguous_runs, estimate_rate, map_time, resample, uniform_grid, unmap_time
+from qlog.units import GRAVITY_W_M_S2
 
 LOWPASS_HZ = 15.0
 """Low-pass cutoff of direct observables, Hz (well below the first rotor harmonic, ~100 Hz)."""

@@ -16,7 +16,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from .errors import OutputError
+from qlog.errors import OutputError
 
 
 def output_error(path: str | os.PathLike, err: OSError) -> OutputError:

@@ -19,8 +19,8 @@ from typing import Any
 
 import click
 
-from . import __version__
-from .errors import QlogError
+from qlog import __version__
+from qlog.errors import QlogError
 
 EXAMPLES = {
     "import": "qlog import sample_logs/hover/flight.bin --vehicle sample_logs/hover/vehicle.toml -o hover.qlog",
@@ -146,7 +146,7 @@ def _output(folder: bool = False) -> Callable[[click.Context, click.Parameter, A
     """Click callback: an output path that cannot be written fails now (OutputError, exit 2), before any work."""
     def check(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
         if value is not None:
-            from .atomic import check_output
+            from qlog.atomic import check_output
 
             check_output(value, folder=folder)
         return value
@@ -157,7 +157,7 @@ def _output(folder: bool = False) -> Callable[[click.Context, click.Parameter, A
 def _model_file(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
     """Click callback: a model path must be a readable regular file (a FIFO or device would block the read)."""
     if value is not None:
-        from .io import check_source
+        from qlog.io import check_source
 
         check_source(value, what="a model file (model.json)", folder_ok=False)
     return value
@@ -230,8 +230,8 @@ def import_cmd(srcs: tuple[Path, ...], output: Path, align: str | float, vehicle
                gyro_scale: float | None, accel_scale: float | None, mapping: dict[str, str], segment: int | None,
                as_json: bool) -> None:
     """Import flight logs (several recorders of one flight are merged and aligned) into NAME.qlog."""
-    from .pipeline import import_flight
-    from .render import info_text
+    from qlog.pipeline import import_flight
+    from qlog.render import info_text
 
     result = import_flight(list(srcs) if len(srcs) > 1 else srcs[0], output, vehicle=vehicle,
                            gyro_scale=gyro_scale, accel_scale=accel_scale, mapping=mapping, segment=segment,
@@ -246,8 +246,8 @@ def import_cmd(srcs: tuple[Path, ...], output: Path, align: str | float, vehicle
 def info_cmd(src: Path, vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
              mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
     """Streams, rates, duration, gaps and the integrity report of a log, a flight, or every log in a folder."""
-    from .pipeline import info_many
-    from .render import info_text
+    from qlog.pipeline import info_many
+    from qlog.render import info_text
 
     results = info_many(src, vehicle=vehicle, gyro_scale=gyro_scale, accel_scale=accel_scale, mapping=mapping,
                         segment=segment)
@@ -282,8 +282,8 @@ def simulate_cmd(scenario: str, output: Path, effects: tuple[str, ...], fmt: str
                  duration: float | None, vehicle: Path | None, imu_rate: float, odom_rate: float,
                  no_vibration: bool, as_json: bool) -> None:
     """Simulate a closed-loop flight with known truth (and optional hidden effects)."""
-    from .pipeline import simulate_to
-    from .render import simulate_text
+    from qlog.pipeline import simulate_to
+    from qlog.render import simulate_text
 
     try:
         result = simulate_to(scenario, output, effects=effects, fmt=fmt, seed=seed, duration_s=duration,
@@ -296,7 +296,7 @@ def simulate_cmd(scenario: str, output: Path, effects: tuple[str, ...], fmt: str
 
 def _load(src: Path | tuple[Path, ...], vehicle: Path | None, gyro_scale: float | None,
           accel_scale: float | None, mapping: dict[str, str], segment: int | None, align: str | float = "auto"):
-    from .pipeline import load_sources
+    from qlog.pipeline import load_sources
 
     return load_sources(list(src) if isinstance(src, tuple) else src, vehicle, gyro_scale, accel_scale, mapping,
                         segment, align)
@@ -320,8 +320,8 @@ def spectrogram_cmd(src: Path, axes: tuple[str, ...], harmonics: int, window_s: 
                     rerun: Path | None, vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
                     mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
     """IMU spectrogram with each rotor's harmonic lines, alias-aware, scored in dB above background."""
-    from .render import spectrogram_text
-    from .vibration import spectrogram
+    from qlog.render import spectrogram_text
+    from qlog.vibration import spectrogram
 
     flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
     _emit(click.get_current_context(), spectrogram(flight, axes or None, harmonics, window_s, png, rerun=rerun),
@@ -351,13 +351,13 @@ def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: 
               vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
               mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
     """Design static and RPM-tracking notch filters, evaluate them on the log, export firmware settings."""
-    from .render import notch_text
-    from .vibration import notch
+    from qlog.render import notch_text
+    from qlog.vibration import notch
 
     if export and output is None:
         raise click.UsageError("--export needs -o OUT")
     if output is not None:
-        from .atomic import check_output
+        from qlog.atomic import check_output
 
         check_output(output, folder=export == "c")
     flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
@@ -396,9 +396,9 @@ def fit_cmd(srcs: tuple[Path, ...], target: str, model: str, features: str, n_fe
             rerun: Path | None, align: str | float, vehicle: Path | None, gyro_scale: float | None,
             accel_scale: float | None, mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
     """Fit (or --apply) an acceleration / angular-acceleration disturbance model, validated on held-out data."""
-    from .modelling import apply, fit
-    from .render import fit_text
-    from .vehicle import load_vehicle
+    from qlog.modelling import apply, fit
+    from qlog.render import fit_text
+    from qlog.vehicle import load_vehicle
 
     veh = load_vehicle(vehicle) if vehicle is not None else None
     flights = [_load(s, vehicle, gyro_scale, accel_scale, mapping, segment) for s in srcs]
@@ -422,7 +422,7 @@ def fit_cmd(srcs: tuple[Path, ...], target: str, model: str, features: str, n_fe
 @common
 def export_cmd(model: Path, c_dir: Path, prefix: str, as_json: bool) -> None:
     """Export a fitted model.json as dependency-free C99 for onboard use."""
-    from .modelling import export_model
+    from qlog.modelling import export_model
 
     result = export_model(model, c_dir, prefix)
     _emit(click.get_current_context(), result,
@@ -448,9 +448,9 @@ def gap_cmd(srcs: tuple[Path, ...], max_effects: int, holdout: float, output: Pa
             rerun: Path | None, seed: int, align: str | float, vehicle: Path | None, gyro_scale: float | None,
             accel_scale: float | None, mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
     """What is my simulator missing? Name the missing physical effect, fit it, show the gap shrink on held-out data."""
-    from .modelling import gap
-    from .render import gap_text
-    from .vehicle import load_vehicle
+    from qlog.modelling import gap
+    from qlog.render import gap_text
+    from qlog.vehicle import load_vehicle
 
     if vehicle is None:
         raise click.UsageError("qlog gap needs --vehicle (the nominal model)")
@@ -475,12 +475,12 @@ def view_cmd(src: Path, output: Path | None, spawn: bool, web: bool, vehicle: Pa
              gyro_scale: float | None, accel_scale: float | None, mapping: dict[str, str], segment: int | None,
              as_json: bool) -> None:
     """Write the flight as a Rerun recording: 3D pose, rotors, path, time series, with a layout."""
-    from .render import view_text
-    from .viz.rerun_log import view_flight
+    from qlog.render import view_text
+    from qlog.viz.rerun_log import view_flight
 
     out = output if output is not None else Path(src.stem + ".rrd")
     if output is None:
-        from .atomic import check_output
+        from qlog.atomic import check_output
 
         check_output(out)
     flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
@@ -505,8 +505,8 @@ def view_cmd(src: Path, output: Path | None, spawn: bool, web: bool, vehicle: Pa
 @common
 def demo_cmd(output: Path, samples: Path | None, as_json: bool) -> None:
     """Run the main job end to end on the bundled sample logs."""
-    from .demo import run_demo
-    from .render import demo_text
+    from qlog.demo import run_demo
+    from qlog.render import demo_text
 
     result = run_demo(output, samples)
     _emit(click.get_current_context(), result, demo_text, as_json)

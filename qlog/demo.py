@@ -17,11 +17,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .atomic import write_json_atomic
-from .errors import QlogError
-from .io import load
-from .io.store import save_flight
-from .summary import describe
+from qlog.atomic import write_json_atomic
+from qlog.errors import QlogError
+from qlog.io import load
+from qlog.io.store import save_flight
+from qlog.summary import describe
 
 LOG_NAMES = ("flight.bin", "flight.qlog", "flight.mcap", "flight.bag", "flight.ulg", "flight_ros2")
 REAL_DEMO_LOG = "betaflight/bf420_kakutef7_AR8_1khz_LOG00037.BFL"
@@ -80,7 +80,7 @@ class _Steps:
 
 
 def _vibration(st: _Steps, name: str, flight, rrd: Path) -> None:
-    from .vibration import notch, spectrogram
+    from qlog.vibration import notch, spectrogram
 
     out = st.out
     spec = spectrogram(flight, png=out / f"{name}.spectrogram.png", rerun=rrd, recording_id=DEMO_RECORDING)
@@ -89,8 +89,8 @@ def _vibration(st: _Steps, name: str, flight, rrd: Path) -> None:
     st.add(f"spectrogram {name}", f"harmonics carrying noise: {noisy or 'none'}; "
            f"rpm scale: {(spec.get('rpm_scale') or {}).get('verdict', 'n/a')}",
            [out / f"{name}.spectrogram.png", out / f"{name}.spectrogram.json"])
-    from .export import exporter
-    from .vibration import notch_settings_from_report
+    from qlog.export import exporter
+    from qlog.vibration import notch_settings_from_report
 
     rep = notch(flight, rerun=rrd, recording_id=DEMO_RECORDING)
     files = [_write_json(out / f"{name}.notch.json", rep)]
@@ -111,7 +111,7 @@ def run_demo(output: str | Path, samples: str | Path | None = None,
 
     Returns {"output": ..., "samples": ..., "steps": [{"name", "summary", "files"}]}.
     """
-    from .viz.rerun_log import view_flight
+    from qlog.viz.rerun_log import view_flight
 
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
@@ -162,8 +162,8 @@ def run_demo(output: str | Path, samples: str | Path | None = None,
 
 
 def _fit(st: _Steps, name: str, flight, vehicle_path: Path, rrd: Path) -> None:
-    from .modelling import export_model, fit
-    from .vehicle import load_vehicle
+    from qlog.modelling import export_model, fit
+    from qlog.vehicle import load_vehicle
 
     out = st.out
     veh = load_vehicle(vehicle_path)
@@ -182,8 +182,8 @@ def _fit(st: _Steps, name: str, flight, vehicle_path: Path, rrd: Path) -> None:
 
 
 def _gap(st: _Steps, name: str, flight, sample: dict[str, Any], rrd: Path) -> None:
-    from .modelling import gap
-    from .vehicle import load_vehicle
+    from qlog.modelling import gap
+    from qlog.vehicle import load_vehicle
 
     out = st.out / f"{name}.gap"
     d = gap(flight, load_vehicle(sample["vehicle"]), out_dir=out, png=True, rerun=rrd, recording_id=DEMO_RECORDING)
@@ -214,7 +214,7 @@ def _real_import(st: _Steps, path: Path) -> None:
 
 
 def _real_log(st: _Steps, path: Path) -> None:
-    from .vibration import spectrogram
+    from qlog.vibration import spectrogram
 
     flight = load(path)
     d = describe(flight, str(path))

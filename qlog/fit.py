@@ -36,14 +36,14 @@ from typing import Any
 
 import numpy as np
 
-from . import fit_report as rep
-from .dynamics.target_sources import hold_last
-from .dynamics.targets import Targets, build_targets
-from .errors import MissingDataError
-from .flight import Flight
-from .models import BayesianLinearRegression, FeatureSpec, SparseSpectrumGP
-from .observers import replay_observer
-from .vehicle import Vehicle
+from qlog import fit_report as rep
+from qlog.dynamics.target_sources import hold_last
+from qlog.dynamics.targets import Targets, build_targets
+from qlog.errors import MissingDataError
+from qlog.flight import Flight
+from qlog.models import BayesianLinearRegression, FeatureSpec, SparseSpectrumGP
+from qlog.observers import replay_observer
+from qlog.vehicle import Vehicle
 
 __all__ = ["FitResult", "apply_model", "fit_flights", "split_masks"]
 
@@ -83,7 +83,7 @@ class FitResult:
 
     def save(self, path: str | Path) -> Path:
         """Write ``model.json`` via :func:`qlog.export.save_model` (spec, target and this report as meta)."""
-        from .export import save_model
+        from qlog.export import save_model
 
         r = self.report
         stem = "accel_disturbance" if r["target"] == "accel" else "ang_accel_disturbance"
@@ -94,8 +94,8 @@ class FitResult:
 
     def write_png(self, path: str | Path) -> Path:
         """The PNG report (:func:`qlog.fit_png.write_fit_png`)."""
-        from .atomic import output_errors
-        from .fit_png import write_fit_png
+        from qlog.atomic import output_errors
+        from qlog.fit_png import write_fit_png
 
         with output_errors(path):
             return write_fit_png(self, path)
@@ -181,7 +181,7 @@ def _observer_on_grid(T: Targets, gains: Mapping[str, Any] | None) -> tuple[np.n
     r = replay_observer(T.kind, o.t_s, o.state, o.nominal, gains)
     est = hold_last(r.t_s, r.estimate, T.t_s)  # causal: the estimate available at each target stamp
     if T.kind == "accel" and T.frame == "body":
-        from .rotations import rotate_inverse
+        from qlog.rotations import rotate_inverse
 
         est = rotate_inverse(T.inputs["q_wb"], est)
     return est, r

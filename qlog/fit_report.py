@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from .models import BayesianLinearRegression, SparseSpectrumGP
-from .observers import estimate_lag_s
+from qlog.models import BayesianLinearRegression, SparseSpectrumGP
+from qlog.observers import estimate_lag_s
 
 EXPECTED_WITHIN = (0.6827, 0.9545)
 """Fraction of a Gaussian within 1 and 2 standard deviations."""

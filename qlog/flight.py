@@ -15,8 +15,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .errors import Issue
-from .schema import field_columns, flight_schema
+from qlog.errors import Issue
+from qlog.schema import field_columns, flight_schema
 
 _WIDTH = {"gyro_b_rad_s": 3, "accel_b_m_s2": 3, "pos_w_m": 3, "vel_w_m_s": 3, "q_wb": 4,
           "rate_b_rad_s": 3, "accel_w_m_s2": 3, "thrust_n": None, "thrust_norm": None,

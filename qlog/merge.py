@@ -20,10 +20,10 @@ import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
-from .align import Alignment, align_flights
-from .errors import Issue
-from .flight import Flight, FlightMeta, Source
-from .timebase import map_time, shift_flight
+from qlog.align import Alignment, align_flights
+from qlog.errors import Issue
+from qlog.flight import Flight, FlightMeta, Source
+from qlog.timebase import map_time, shift_flight
 
 ALIGN_MODES = ("auto", "none", "clock")
 STATUS_ORDER = ("complete", "truncated", "malformed")

@@ -6,8 +6,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .flight import Flight
-from .vehicle import Vehicle
+from qlog.flight import Flight
+from qlog.vehicle import Vehicle
 
 
 def fit(flights: Sequence[Flight], vehicle: Vehicle | None, target: str = "accel", model: str = "ssgpr",
@@ -15,7 +15,7 @@ def fit(flights: Sequence[Flight], vehicle: Vehicle | None, target: str = "accel
         out: str | Path | None = None, png: str | Path | None = None, rerun: str | Path | None = None,
         seed: int = 0, recording_id: str | None = None) -> dict[str, Any]:
     """Fit a disturbance model, validate it on time-blocked hold-out data, save model.json / PNG / Rerun part."""
-    from .fit import fit_flights
+    from qlog.fit import fit_flights
 
     res = fit_flights(list(flights), vehicle, target=target, model=model, features=tuple(features),
                       n_features=n_features, optimize=optimize, holdout=holdout, seed=seed)
@@ -25,8 +25,8 @@ def fit(flights: Sequence[Flight], vehicle: Vehicle | None, target: str = "accel
     if png is not None:
         out_d["png"] = str(res.write_png(png))
     if rerun is not None:
-        from .viz.rerun_log import new_recording, write_recording
-        from .viz.rerun_pipelines import log_model_prediction
+        from qlog.viz.rerun_log import new_recording, write_recording
+        from qlog.viz.rerun_pipelines import log_model_prediction
 
         T = res.targets[0]
         rec = log_model_prediction(new_recording(flights[0], recording_id), T.t_s, T.y, res.mean[0], res.std[0],
@@ -37,8 +37,8 @@ def fit(flights: Sequence[Flight], vehicle: Vehicle | None, target: str = "accel
 
 def apply(model_path: str | Path, flights: Sequence[Flight], vehicle: Vehicle | None) -> dict[str, Any]:
     """A saved model evaluated on other flights: RMS disturbance before and after."""
-    from .export import load_model
-    from .fit import apply_model
+    from qlog.export import load_model
+    from qlog.fit import apply_model
 
     d = apply_model(load_model(model_path), list(flights), vehicle)
     d["model_file"] = str(model_path)
@@ -47,7 +47,7 @@ def apply(model_path: str | Path, flights: Sequence[Flight], vehicle: Vehicle | 
 
 def export_model(model_path: str | Path, c_dir: str | Path | None = None, prefix: str = "qlog_model") -> dict[str, Any]:
     """Dependency-free C99 (evaluation, Jacobian, Hessian-vector products, ISSGPR update, golden vectors)."""
-    from .export import export_c, load_model
+    from qlog.export import export_c, load_model
 
     loaded = load_model(model_path)
     files = export_c(loaded, c_dir, prefix=prefix) if c_dir is not None else []
@@ -58,7 +58,7 @@ def gap(flight: Flight, vehicle: Vehicle, max_effects: int = 3, holdout: float =
         out_dir: str | Path | None = None, png: bool = False, rerun: str | Path | None = None,
         seed: int = 0, recording_id: str | None = None) -> dict[str, Any]:
     """``qlog gap``: name the missing effects, fit them, write vehicle.fitted.toml; held-out evidence."""
-    from .gap import run_gap
+    from qlog.gap import run_gap
 
     rep = run_gap(flight, vehicle, max_effects=max_effects, holdout=holdout, out_dir=out_dir, png=png, seed=seed)
     d = rep.to_dict()
@@ -75,8 +75,8 @@ def _log_gap_rerun(flight: Flight, rep: Any, d: dict[str, Any], path: str | Path
     before, after = series.get("before"), series.get("after")
     if t is None or before is None or after is None:
         return None
-    from .viz.rerun_log import new_recording, write_recording
-    from .viz.rerun_pipelines import log_gap
+    from qlog.viz.rerun_log import new_recording, write_recording
+    from qlog.viz.rerun_pipelines import log_gap
 
     rec = log_gap(new_recording(flight, recording_id), t, before, after, d.get("effects", []))
     return str(write_recording(path, rec, append=True)["path"])

@@ -8,14 +8,14 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from .atomic import output_errors
-from .errors import QlogError, UnknownFormatError
-from .flight import Flight
-from .io import FORMATS, detect, load
-from .io.store import save_flight
-from .progress import terminal_progress
-from .summary import describe
-from .vehicle import load_vehicle
+from qlog.atomic import output_errors
+from qlog.errors import QlogError, UnknownFormatError
+from qlog.flight import Flight
+from qlog.io import FORMATS, detect, load
+from qlog.io.store import save_flight
+from qlog.progress import terminal_progress
+from qlog.summary import describe
+from qlog.vehicle import load_vehicle
 
 
 def load_sources(srcs: str | Path | Sequence[str | Path], vehicle: str | Path | None = None,
@@ -26,7 +26,7 @@ def load_sources(srcs: str | Path | Sequence[str | Path], vehicle: str | Path | 
 
     ``align``: "auto" (by content), "none", "clock" (absolute stamps share a clock) or an offset in s.
     """
-    from .merge import merge_flights
+    from qlog.merge import merge_flights
 
     srcs = [srcs] if isinstance(srcs, (str, Path)) else list(srcs)
     extra = {"progress": terminal_progress(progress_label)} if progress_label else {}
@@ -34,7 +34,7 @@ def load_sources(srcs: str | Path | Sequence[str | Path], vehicle: str | Path | 
                for s in srcs]
     flight = flights[0] if len(flights) == 1 else merge_flights(flights, align=align)
     if segment is not None:
-        from .segments import select_segment
+        from qlog.segments import select_segment
 
         flight = select_segment(flight, segment)
     return flight
@@ -125,8 +125,8 @@ def simulate_to(scenario: str, output: str | Path, effects: Iterable[str] = (), 
     ValueError
         Unknown scenario, a malformed effect argument, or effects so large that the simulation diverges.
     """
-    from .effects import parse_effect_arg
-    from .sim import SCENARIOS, simulate
+    from qlog.effects import parse_effect_arg
+    from qlog.sim import SCENARIOS, simulate
 
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}; choose from {', '.join(SCENARIOS)}")

@@ -26,7 +26,7 @@ def info_text(d: dict[str, Any]) -> str:
                      f"{', '.join(s['fields'])}" + (f"  [{extra}]" if extra else ""))
     sources = d.get("sources") or []
     if len(sources) > 1:
-        from .align import summarize_alignment
+        from qlog.align import summarize_alignment
 
         for src in sources:
             lines.append(f"  source {src['path']} ({src['format']}): {summarize_alignment(src.get('alignment') or {})}")

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import Issue
-from .flight import Flight, Motors, Stream
+from qlog.errors import Issue
+from qlog.flight import Flight, Motors, Stream
 
 GAP_FACTOR = 5.0
 """A gap is an interval longer than GAP_FACTOR x the stream's median period."""

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from .errors import MissingDataError
-from .flight import Flight, Stream
+from qlog.errors import MissingDataError
+from qlog.flight import Flight, Stream
 
 
 def require_stream(flight: Flight, name: str, fields: tuple[str, ...] = ()) -> Stream:

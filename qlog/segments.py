@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import Issue, QlogError
-from .flight import Flight
+from qlog.errors import Issue, QlogError
+from qlog.flight import Flight
 
 MIN_FLIGHT_S = 1.5
 MIN_LANDED_FLIGHT_S = 0.5

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .flight import Flight
+from qlog.flight import Flight
 
 
 def describe(flight: Flight, path: str = "") -> dict[str, Any]:

@@ -16,8 +16,8 @@ import itertools
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from . import rotations as rot
-from .flight import Flight, Stream
+from qlog import rotations as rot
+from qlog.flight import Flight, Stream
 
 GAP_FACTOR = 5.0
 """An interval longer than GAP_FACTOR x the median period splits a stream into runs."""

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import VehicleError
+from qlog.errors import VehicleError
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -280,7 +280,7 @@ def vehicle_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Vehicl
     effects = data.get("effects", {}) or {}
     if not isinstance(effects, Mapping):
         raise VehicleError(f"{source}: [effects] must be a table of effect tables, found {_found(effects)}")
-    from .effects import validate_effect
+    from qlog.effects import validate_effect
 
     checked = {}
     for ename, params in effects.items():

@@ -6,10 +6,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .atomic import output_errors
-from .errors import MissingDataError
-from .flight import Flight
-from .signal.spectrogram import compute_spectrogram, score_spectrogram
+from qlog.atomic import output_errors
+from qlog.errors import MissingDataError
+from qlog.flight import Flight
+from qlog.signal.spectrogram import compute_spectrogram, score_spectrogram
 
 
 def pick_motors(flight: Flight, motors: str = "motors") -> str:
@@ -35,7 +35,7 @@ def with_rotor_speeds(flight: Flight) -> Flight:
     m = flight.motors
     if m is None or m.command_norm is None or flight.imu is None:
         return flight
-    from .signal.rotor_estimate import estimate_rotor_frequencies, with_estimated_motors
+    from qlog.signal.rotor_estimate import estimate_rotor_frequencies, with_estimated_motors
 
     return with_estimated_motors(flight, estimate_rotor_frequencies(flight))
 
@@ -68,12 +68,12 @@ def spectrogram(flight: Flight, axes: Sequence[str] | None = None, harmonics: in
     if _rpm_note(flight):
         out["rpm_estimate"] = _rpm_note(flight)
     if png is not None:
-        from .viz.spectrogram_png import write_spectrogram_png
+        from qlog.viz.spectrogram_png import write_spectrogram_png
 
         out["png"] = str(write_spectrogram_png(res, png))
     if rerun is not None:
-        from .viz.rerun_log import new_recording, write_recording
-        from .viz.rerun_pipelines import log_spectrogram_result
+        from qlog.viz.rerun_log import new_recording, write_recording
+        from qlog.viz.rerun_pipelines import log_spectrogram_result
 
         rec = log_spectrogram_result(new_recording(flight, recording_id), res)
         out["rerun"] = write_recording(rerun, rec, append=True)["path"]
@@ -87,7 +87,7 @@ def notch_settings_from_report(report: dict[str, Any], source: str = ""):
     """
     import numpy as np
 
-    from .export.notch_params import NotchSettings
+    from qlog.export.notch_params import NotchSettings
 
     s = report["settings"]
     choice = (report.get("optimize") or {}).get("choice") or {}
@@ -111,8 +111,8 @@ def notch(flight: Flight, q: float = 5.0, harmonics: int = 6, formula: str = "px
 
     ``export`` is one of px4, ardupilot, betaflight, json (file ``out``) or c (directory ``out``).
     """
-    from .export import exporter
-    from .signal.notch_eval import notch_report
+    from qlog.export import exporter
+    from qlog.signal.notch_eval import notch_report
 
     _require_vibration(flight)
     flight = with_rotor_speeds(flight)
@@ -165,9 +165,9 @@ def _log_notch_rerun(flight: Flight, report: dict[str, Any], path: str | Path, r
     """Magnitude/phase of the designed bank at the median RPM, each formulation, into ``path``."""
     import numpy as np
 
-    from .signal.notch import design_notch, notch_response
-    from .viz.rerun_log import new_recording, write_recording
-    from .viz.rerun_pipelines import log_notch_responses
+    from qlog.signal.notch import design_notch, notch_response
+    from qlog.viz.rerun_log import new_recording, write_recording
+    from qlog.viz.rerun_pipelines import log_notch_responses
 
     s = report["settings"]
     fs = float(s["fs_hz"])

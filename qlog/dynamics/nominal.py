@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 
-from .. import rotations as rot
-from ..units import GRAVITY_W_M_S2
-from ..vehicle import Vehicle
+from qlog import rotations as rot
+from qlog.units import GRAVITY_W_M_S2
+from qlog.vehicle import Vehicle
 
 __all__ = ["lag_rotor_rpm", "nominal_accel_w", "nominal_ang_accel_b", "nominal_specific_force_b",
            "rotor_forces_n", "thrust_torque"]

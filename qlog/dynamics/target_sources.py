@@ -15,13 +15,13 @@ from typing import Any
 import numpy as np
 from scipy.signal import butter, sosfilt, sosfiltfilt
 
-from .. import rotations as rot
-from ..errors import MissingDataError
-from ..flight import Flight, Stream, kind_of
-from ..signal.smoothing import resample
-from ..units import G0_M_S2
-from ..vehicle import Vehicle
-from .nominal import lag_rotor_rpm, rotor_forces_n
+from qlog import rotations as rot
+from qlog.errors import MissingDataError
+from qlog.flight import Flight, Stream, kind_of
+from qlog.signal.smoothing import resample
+from qlog.units import G0_M_S2
+from qlog.vehicle import Vehicle
+from qlog.dynamics.nominal import lag_rotor_rpm, rotor_forces_n
 
 # -- stream lookup -----------------------------------------------------------------------------------------
 
@@ -218,7 +218,7 @@ def notch_filter(t_s: np.ndarray, x: np.ndarray, rpm: tuple[np.ndarray, np.ndarr
     """Rotor-harmonic notch cascade (zero-phase: forward then backward), else a low-pass fallback."""
     fs = 1.0 / float(np.median(np.diff(t_s)))
     try:
-        from ..signal.notch_kernel import notch_cascade, rpm_to_notch_freqs
+        from qlog.signal.notch_kernel import notch_cascade, rpm_to_notch_freqs
     except ImportError:
         y = lowpass(t_s, x, fallback_hz, zero_phase)
         return y, (f"qlog.signal.notch_kernel not importable: {'zero-phase' if zero_phase else 'causal'} "

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import rotations as rot
+from qlog import rotations as rot
 
 __all__ = ["force_bias_basis_b"]
 

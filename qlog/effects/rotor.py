@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dynamics.nominal import lag_rotor_rpm
-from ..units import RAD_S_PER_RPM
-from ..vehicle import Vehicle
+from qlog.dynamics.nominal import lag_rotor_rpm
+from qlog.units import RAD_S_PER_RPM
+from qlog.vehicle import Vehicle
 
 __all__ = ["lagged_bin_means", "net_rotor_spin_rad_s", "rotor_momentum_basis_b", "rotor_speeds_rpm"]
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..signal.smoothing import resample
+from qlog.signal.smoothing import resample
 
 __all__ = ["at_delay"]
 

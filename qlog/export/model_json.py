@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__
-from ..atomic import write_json_atomic
-from ..errors import FormatError, SchemaError
-from ..models import BayesianLinearRegression, FeatureSpec, SparseSpectrumGP
-from ..models._base import check_is_fitted
+from qlog import __version__
+from qlog.atomic import write_json_atomic
+from qlog.errors import FormatError, SchemaError
+from qlog.models import BayesianLinearRegression, FeatureSpec, SparseSpectrumGP
+from qlog.models._base import check_is_fitted
 
 NAME = "json"
 SCHEMA = "qlog.model"

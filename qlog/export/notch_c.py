@@ -37,9 +37,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__
-from ..signal.fasttrig import PI_F32, SIN_APPROX_COEFFS, SIN_APPROX_INPUT_LIMIT
-from .notch_params import NotchSettings, as_settings, write_atomic
+from qlog import __version__
+from qlog.signal.fasttrig import PI_F32, SIN_APPROX_COEFFS, SIN_APPROX_INPUT_LIMIT
+from qlog.export.notch_params import NotchSettings, as_settings, write_atomic
 
 NAME = "notch_c"
 NUM_AXES = 6

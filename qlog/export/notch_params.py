@@ -38,9 +38,9 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from .. import __version__
-from ..atomic import write_text_atomic
-from ..signal import notch as _notch
+from qlog import __version__
+from qlog.atomic import write_text_atomic
+from qlog.signal import notch as _notch
 
 NAME = "notch_params"
 TARGETS = ("px4", "ardupilot", "betaflight", "json")

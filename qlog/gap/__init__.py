@@ -15,7 +15,7 @@ unexplained whiteness of what is left; unnamed SSGPR fallback
 report      GapReport (JSON-able); png: figures; workflow: :func:`run_gap`
 """
 
-from .report import EffectResult, GapReport
-from .workflow import run_gap
+from qlog.gap.report import EffectResult, GapReport
+from qlog.gap.workflow import run_gap
 
 __all__ = ["EffectResult", "GapReport", "run_gap"]

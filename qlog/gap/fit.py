@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from ..effects import EFFECTS
-from .model import GapModel, ParamLayout, merge_effects
-from .stats import hac_covariance, integrated_time
+from qlog.effects import EFFECTS
+from qlog.gap.model import GapModel, ParamLayout, merge_effects
+from qlog.gap.stats import hac_covariance, integrated_time
 
 __all__ = ["Fit", "Identifiability", "Problem", "Split", "blocked_split", "fit_effects", "identifiability"]
 

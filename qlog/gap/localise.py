@@ -12,11 +12,11 @@ from typing import Any
 
 import numpy as np
 
-from .. import rotations as rot
-from ..signal.smoothing import savgol_derivative
-from ..units import G0_M_S2
-from .model import GapModel
-from .residuals import lowpass
+from qlog import rotations as rot
+from qlog.signal.smoothing import savgol_derivative
+from qlog.units import G0_M_S2
+from qlog.gap.model import GapModel
+from qlog.gap.residuals import lowpass
 
 __all__ = ["flight_conditions", "localise"]
 

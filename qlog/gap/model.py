@@ -25,17 +25,17 @@ from typing import Any
 
 import numpy as np
 
-from .. import rotations as rot
-from ..effects import EFFECTS
-from ..effects.bias import force_bias_basis_b
-from ..effects.drag import linear_drag_basis_b, quadratic_drag_basis_b
-from ..effects.imu import lever_arm_basis_b
-from ..effects.inertia import gyroscopic_basis_b, scaled_inertia
-from ..effects.rotor import lagged_bin_means, net_rotor_spin_rad_s, rotor_momentum_basis_b
-from ..effects.timing import at_delay
-from ..signal.smoothing import savgol_derivative
-from ..units import GRAVITY_W_M_S2
-from .residuals import Prepared, block_mean, lowpass
+from qlog import rotations as rot
+from qlog.effects import EFFECTS
+from qlog.effects.bias import force_bias_basis_b
+from qlog.effects.drag import linear_drag_basis_b, quadratic_drag_basis_b
+from qlog.effects.imu import lever_arm_basis_b
+from qlog.effects.inertia import gyroscopic_basis_b, scaled_inertia
+from qlog.effects.rotor import lagged_bin_means, net_rotor_spin_rad_s, rotor_momentum_basis_b
+from qlog.effects.timing import at_delay
+from qlog.signal.smoothing import savgol_derivative
+from qlog.units import GRAVITY_W_M_S2
+from qlog.gap.residuals import Prepared, block_mean, lowpass
 
 __all__ = ["GapModel", "ParamLayout", "base_tau", "merge_effects"]
 

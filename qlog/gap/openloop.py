@@ -14,14 +14,14 @@ from typing import Any
 
 import numpy as np
 
-from .. import rotations as rot
-from ..effects.drag import drag_accel_b
-from ..effects.inertia import scaled_inertia
-from ..effects.rotor import rotor_momentum_basis_b
-from ..signal.smoothing import savgol_derivative
-from ..units import DEG_PER_RAD, GRAVITY_W_M_S2
-from .model import GapModel
-from .residuals import lowpass
+from qlog import rotations as rot
+from qlog.effects.drag import drag_accel_b
+from qlog.effects.inertia import scaled_inertia
+from qlog.effects.rotor import rotor_momentum_basis_b
+from qlog.signal.smoothing import savgol_derivative
+from qlog.units import DEG_PER_RAD, GRAVITY_W_M_S2
+from qlog.gap.model import GapModel
+from qlog.gap.residuals import lowpass
 
 __all__ = ["open_loop_drift"]
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .select import Problem, Selection
+from qlog.gap.select import Problem, Selection
 
 __all__ = ["write_gap_pngs"]
 

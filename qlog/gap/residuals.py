@@ -33,13 +33,13 @@ from typing import Any
 import numpy as np
 from scipy import signal as sps
 
-from .. import rotations as rot
-from ..effects.rotor import rotor_speeds_rpm
-from ..errors import MissingDataError
-from ..flight import Flight, Imu, Motors, Odometry
-from ..signal.smoothing import resample, savgol_derivative
-from ..timebase import contiguous_runs
-from ..vehicle import Vehicle
+from qlog import rotations as rot
+from qlog.effects.rotor import rotor_speeds_rpm
+from qlog.errors import MissingDataError
+from qlog.flight import Flight, Imu, Motors, Odometry
+from qlog.signal.smoothing import resample, savgol_derivative
+from qlog.timebase import contiguous_runs
+from qlog.vehicle import Vehicle
 
 __all__ = ["CHANNELS", "Prepared", "block_mean", "lowpass", "prepare_channels"]
 
@@ -179,8 +179,8 @@ def _notch(imu: Imu, t_rotor: np.ndarray, rpm_rotor: np.ndarray, fc_hz: float, q
     if fs < 200.0 or max_line <= 0:
         return imu, {"applied": False, "why": f"IMU at {fs:.1f} Hz: rotor lines alias anywhere; low-pass only"}
     try:
-        from ..signal.notch_bands import notch_centres
-        from ..signal.notch_kernel import notch_cascade
+        from qlog.signal.notch_bands import notch_centres
+        from qlog.signal.notch_kernel import notch_cascade
     except ImportError as e:  # pragma: no cover - numba missing
         return imu, {"applied": False, "why": f"notch kernel unavailable ({e}); low-pass only"}
     rpm = np.clip(resample(t_rotor, rpm_rotor, imu.t_s), 0.0, None)

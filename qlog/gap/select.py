@@ -42,10 +42,10 @@ from typing import Any
 
 import numpy as np
 
-from ..effects import EFFECTS
-from .fit import Fit, Identifiability, Problem, Split, _finite, blocked_split, fit_effects, identifiability
-from .model import ParamLayout
-from .stats import heldout_gain
+from qlog.effects import EFFECTS
+from qlog.gap.fit import Fit, Identifiability, Problem, Split, _finite, blocked_split, fit_effects, identifiability
+from qlog.gap.model import ParamLayout
+from qlog.gap.stats import heldout_gain
 
 __all__ = ["Candidate", "Fit", "Problem", "Selection", "Split", "blocked_split", "select_effects"]
 

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from .residuals import Prepared
-from .stats import ljung_box
+from qlog.gap.residuals import Prepared
+from qlog.gap.stats import ljung_box
 
 __all__ = ["ssgpr_fallback", "whiteness"]
 
@@ -65,7 +65,7 @@ def whiteness(prep: Prepared, channel: str, errors: np.ndarray, rows: np.ndarray
 def ssgpr_fallback(inputs: dict[str, np.ndarray], errors: np.ndarray, train: np.ndarray, test: np.ndarray,
                    seed: int = 0, max_rows: int = 3000) -> dict[str, Any]:
     """Fit an SSGPR of the residual (Na, 3) on the measured inputs; held-out RMS before and after."""
-    from ..models import SparseSpectrumGP
+    from qlog.models import SparseSpectrumGP
 
     names, cols = [], []
     for k, v in inputs.items():

@@ -21,9 +21,9 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from ..errors import FormatError, QlogError, UnknownFormatError
-from ..flight import Flight
-from ..vehicle import Vehicle, load_vehicle
+from qlog.errors import FormatError, QlogError, UnknownFormatError
+from qlog.flight import Flight
+from qlog.vehicle import Vehicle, load_vehicle
 
 FORMATS: dict[str, str] = {
     "flight": "qlog.io.store",
@@ -169,7 +169,7 @@ def load(path: str | Path, vehicle: str | Path | Vehicle | None = None, gyro_sca
     if veh is not None and flight.meta.vehicle is None:
         flight = flight.with_meta(vehicle=veh.source or None)
     try:
-        from ..segments import select_segment, with_segments
+        from qlog.segments import select_segment, with_segments
     except ImportError:  # segment detection not available in this build
         return flight
     flight = with_segments(flight)

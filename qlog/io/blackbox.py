@@ -23,16 +23,16 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__
-from ..errors import FormatError, Issue, QlogError
-from ..flight import STREAM_TYPES, Flight, FlightMeta, Source, kind_of
-from ..report import ImportReport, StreamReport, finish_report
-from . import ImportOptions, sha256_of
-from . import blackbox_decode as dec
-from . import blackbox_header as bh
-from . import blackbox_repair as br
-from .blackbox_streams import Columns, debug_mode_name, series
-from .px4 import Series
+from qlog import __version__
+from qlog.errors import FormatError, Issue, QlogError
+from qlog.flight import STREAM_TYPES, Flight, FlightMeta, Source, kind_of
+from qlog.report import ImportReport, StreamReport, finish_report
+from qlog.io import ImportOptions, sha256_of
+from qlog.io import blackbox_decode as dec
+from qlog.io import blackbox_header as bh
+from qlog.io import blackbox_repair as br
+from qlog.io.blackbox_streams import Columns, debug_mode_name, series
+from qlog.io.px4 import Series
 
 NAME = "blackbox"
 IMPORTER_VERSION = f"{__version__}+blackbox1"

@@ -17,22 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .blackbox_fields import (
-    C_HOME0,
-    C_HOME1,
-    U32,
-    _is_marker,
-    _parse_fields,
-    _predict,
-    _read_wide,
-    _should_have_frame,
-    _svb,
-    _sx,
-    _tag2_3s32,
-    _tag2_3svariable,
-    _tag8_4s16,
-    _uvb,
-)
+from qlog.io.blackbox_fields import C_HOME0, C_HOME1, U32, _is_marker, _parse_fields, _predict, _read_wide, _should_have_frame, _svb, _sx, _tag2_3s32, _tag2_3svariable, _tag8_4s16, _uvb
 
 FRAME_TYPES = "IPGHS"
 """Frame definition slots: 0 I (intra), 1 P (inter), 2 G (GPS), 3 H (GPS home), 4 S (slow); E has no fields."""
@@ -351,7 +336,7 @@ def _jit() -> Callable[..., Any] | None:
     try:
         from numba.extending import register_jitable
 
-        from .._numba_cache import njit
+        from qlog._numba_cache import njit
     except ImportError:
         return None
     for f in _PY_FUNCS:

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from . import blackbox_decode as dec
-from . import blackbox_fields as bf
+from qlog.io import blackbox_decode as dec
+from qlog.io import blackbox_fields as bf
 
 LOG_START = b"H Product:Blackbox flight data recorder by Nicholas Sherlock\n"
 MAGIC = b"H Product:Blackbox flight data recorder"

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from . import blackbox_header as bh
+from qlog.io import blackbox_header as bh
 
 
 def plan_of(h: bh.Header) -> tuple[np.ndarray, ...] | str:

@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from ..report import ImportReport
-from ..units import DEG_PER_RAD, G0_M_S2
-from .blackbox_header import Header, hex_float
-from .px4 import Series, make_series
+from qlog.report import ImportReport
+from qlog.units import DEG_PER_RAD, G0_M_S2
+from qlog.io.blackbox_header import Header, hex_float
+from qlog.io.px4 import Series, make_series
 
 DSHOT_MIN, DSHOT_MAX = 48, 2047
 """DShot throttle values: 48 is zero throttle, 2047 full (0 stops the motor, 1-47 are commands)."""

@@ -25,14 +25,14 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__
-from ..errors import FormatError, Issue, MissingDataError, MissingDependencyError
-from ..flight import STREAM_TYPES, Flight, FlightMeta, Source, kind_of
-from ..report import ImportReport, StreamReport, finish_report
-from ..segments import with_segments
-from . import ImportOptions, sha256_of
-from . import dataflash_repair as dfr
-from . import dataflash_streams as dfs
+from qlog import __version__
+from qlog.errors import FormatError, Issue, MissingDataError, MissingDependencyError
+from qlog.flight import STREAM_TYPES, Flight, FlightMeta, Source, kind_of
+from qlog.report import ImportReport, StreamReport, finish_report
+from qlog.segments import with_segments
+from qlog.io import ImportOptions, sha256_of
+from qlog.io import dataflash_repair as dfr
+from qlog.io import dataflash_streams as dfs
 
 NAME = "dataflash"
 IMPORTER_VERSION = f"{__version__}+dataflash1"

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ..report import ImportReport
+from qlog.report import ImportReport
 
 HEAD = b"\xa3\x95"
 FMT_TYPE = 0x80

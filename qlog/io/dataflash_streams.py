@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from .. import rotations as rot
-from ..report import ImportReport
-from ..units import DEG_PER_RAD
-from .px4 import Series, make_series
+from qlog import rotations as rot
+from qlog.report import ImportReport
+from qlog.units import DEG_PER_RAD
+from qlog.io.px4 import Series, make_series
 
 WANTED = frozenset({"IMU", "IMU2", "IMU3", "ISBH", "ISBD", "RCOU", "ESC", "XKF1", "NKF1", "EKF1", "ATT", "CTUN",
                     "BAT", "CURR", "EV", "MODE", "MSG", "VER"})

@@ -28,13 +28,13 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import FormatError, MissingDependencyError
-from ..flight import Flight
-from ..report import ImportReport
-from . import ImportOptions
-from .cdr_fast import RawBatch, _gather_typed
-from .ros_msgs import typestore_for
-from .rosimport import TopicLog, one_line
+from qlog.errors import FormatError, MissingDependencyError
+from qlog.flight import Flight
+from qlog.report import ImportReport
+from qlog.io import ImportOptions
+from qlog.io.cdr_fast import RawBatch, _gather_typed
+from qlog.io.ros_msgs import typestore_for
+from qlog.io.rosimport import TopicLog, one_line
 
 NAME = "mcap"
 MAGIC = b"\x89MCAP0\r\n"

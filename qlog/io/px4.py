@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import rotations as rot
-from ..errors import MissingDataError
-from ..report import ImportReport, sanitize_time
+from qlog import rotations as rot
+from qlog.errors import MissingDataError
+from qlog.report import ImportReport, sanitize_time
 
 
 @dataclass

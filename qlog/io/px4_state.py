@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import rotations as rot
-from ..report import ImportReport, sanitize_time
-from .px4 import Series, Topics, f64, has, make_series, source_attrs, stamps, vec
+from qlog import rotations as rot
+from qlog.report import ImportReport, sanitize_time
+from qlog.io.px4 import Series, Topics, f64, has, make_series, source_attrs, stamps, vec
 
 ATTITUDE_MAX_GAP_S = 0.25
 """Attitude and body rates are interpolated to another stamp only inside an interval at most this long."""

@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 from rosbags.interfaces import Nodetype
 
-from .. import rotations as rot
-from ..errors import QlogError
-from ..units import rad_s_to_rpm
-from .cdr_fast import Column, Strings
+from qlog import rotations as rot
+from qlog.errors import QlogError
+from qlog.units import rad_s_to_rpm
+from qlog.io.cdr_fast import Column, Strings
 
 DERIVATIVE_HALF_WINDOW_S = 0.02
 """Half-width of the local quadratic fit that differentiates motion-capture poses (±20 ms)."""

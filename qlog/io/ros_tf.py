@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import rotations as rot
-from .cdr_fast import RawBatch, decode_vectorised
-from .ros import Extracted, _attitude, _world_vectors
+from qlog import rotations as rot
+from qlog.io.cdr_fast import RawBatch, decode_vectorised
+from qlog.io.ros import Extracted, _attitude, _world_vectors
 
 TF_TYPES = frozenset({"tf2_msgs/msg/TFMessage", "tf/msg/tfMessage"})
 """Message types holding ``geometry_msgs/TransformStamped[] transforms``."""

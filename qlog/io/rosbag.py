@@ -26,13 +26,13 @@ import numpy as np
 from rosbags.rosbag1.reader import Header, ReaderError, decompressors
 from rosbags.typesys.msg import normalize_msgtype
 
-from ..errors import FormatError
-from ..flight import Flight
-from ..report import ImportReport
-from . import ImportOptions
-from .cdr_fast import RawBatch
-from .ros_msgs import typestore_for
-from .rosimport import TopicLog
+from qlog.errors import FormatError
+from qlog.flight import Flight
+from qlog.report import ImportReport
+from qlog.io import ImportOptions
+from qlog.io.cdr_fast import RawBatch
+from qlog.io.ros_msgs import typestore_for
+from qlog.io.rosimport import TopicLog
 
 NAME = "rosbag1"
 MAGIC = b"#ROSBAG V2.0\n"

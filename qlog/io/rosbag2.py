@@ -19,12 +19,12 @@ import sqlite3
 from pathlib import Path
 from typing import Any
 
-from ..errors import FormatError
-from ..flight import Flight
-from ..report import ImportReport
-from . import ImportOptions
-from .rosbag2_sqlite import SQL_ERRORS, read_sqlite
-from .rosimport import TopicLog, one_line
+from qlog.errors import FormatError
+from qlog.flight import Flight
+from qlog.report import ImportReport
+from qlog.io import ImportOptions
+from qlog.io.rosbag2_sqlite import SQL_ERRORS, read_sqlite
+from qlog.io.rosimport import TopicLog, one_line
 
 NAME = "rosbag2"
 SQLITE_MAGIC = b"SQLite format 3\x00"
@@ -65,7 +65,7 @@ def read(path: Path, options: ImportOptions) -> Flight:
     distro = _distro(meta)
     found: dict[str, int] = {}
     if storage == "mcap":
-        from .mcap import read_into
+        from qlog.io.mcap import read_into
 
         files = _storage_files(p, meta, rep)
         layouts = [read_into(f, log, rep, distro, found) for f in files]

@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import FormatError
-from ..report import ImportReport
-from .cdr_fast import RawBatch
-from .ros_msgs import base_typestore, typestore_for
-from .rosimport import TopicLog, one_line
+from qlog.errors import FormatError
+from qlog.report import ImportReport
+from qlog.io.cdr_fast import RawBatch
+from qlog.io.ros_msgs import base_typestore, typestore_for
+from qlog.io.rosimport import TopicLog, one_line
 
 SQL_ERRORS = (sqlite3.Error, UnicodeDecodeError, OverflowError, MemoryError)
 """What sqlite raises on a damaged database (its error text can itself be undecodable)."""

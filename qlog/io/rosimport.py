@@ -15,14 +15,14 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__
-from ..errors import Issue, MissingDataError, QlogError
-from ..flight import STREAM_TYPES, Flight, FlightMeta, Source, kind_of
-from ..report import ImportReport, StreamReport, finish_report, sanitize_time
-from . import ImportOptions, sha256_of
-from .cdr_fast import RawBatch, Strings, decode
-from .ros import Converter, Extracted, converter_for, derive_motion, field_paths, is_reference_topic
-from .ros_tf import TF_TYPES, TfTree, is_static_topic
+from qlog import __version__
+from qlog.errors import Issue, MissingDataError, QlogError
+from qlog.flight import STREAM_TYPES, Flight, FlightMeta, Source, kind_of
+from qlog.report import ImportReport, StreamReport, finish_report, sanitize_time
+from qlog.io import ImportOptions, sha256_of
+from qlog.io.cdr_fast import RawBatch, Strings, decode
+from qlog.io.ros import Converter, Extracted, converter_for, derive_motion, field_paths, is_reference_topic
+from qlog.io.ros_tf import TF_TYPES, TfTree, is_static_topic
 
 CLOCK_JUMP_S = 1.0
 """A message-clock step this large that log time does not share is a clock jump."""
@@ -541,13 +541,13 @@ def _concat(arrays: list[np.ndarray]) -> np.ndarray:
 
 
 def _known_types() -> list[str]:
-    from .ros import ARRAY_TYPES, CONVERTERS
+    from qlog.io.ros import ARRAY_TYPES, CONVERTERS
 
     return list(CONVERTERS) + list(ARRAY_TYPES)
 
 
 def _known_short() -> list[str]:
-    from .ros import CONVERTERS
+    from qlog.io.ros import CONVERTERS
 
     return sorted(CONVERTERS) + ["std_msgs/msg/*MultiArray (motors, mapped only)"]
 
@@ -572,7 +572,7 @@ def topics_text(topics: dict[str, str]) -> str:
 
 
 def _why_missing(kind: str, topics: dict[str, str]) -> str:
-    from .ros import CONVERTERS
+    from qlog.io.ros import CONVERTERS
 
     types = sorted(m for m, c in CONVERTERS.items() if c.kind == kind)
     return f"no topic of type {', '.join(types)}; map one with --map {kind}=TOPIC"

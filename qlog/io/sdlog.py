@@ -19,15 +19,15 @@ from typing import BinaryIO
 
 import numpy as np
 
-from ..errors import FormatError, QlogError
-from ..flight import Flight
-from . import ImportOptions
-from .sdlog_assemble import assemble_flight
-from .sdlog_buffer import padding
-from .sdlog_decode import Decoded
-from .sdlog_layout import Layout, RecordSchema, load_record_schema
-from .sdlog_scan import ChunkResult, ScanState, margin, scan_chunk
-from .sdlog_write import write_sdlog
+from qlog.errors import FormatError, QlogError
+from qlog.flight import Flight
+from qlog.io import ImportOptions
+from qlog.io.sdlog_assemble import assemble_flight
+from qlog.io.sdlog_buffer import padding
+from qlog.io.sdlog_decode import Decoded
+from qlog.io.sdlog_layout import Layout, RecordSchema, load_record_schema
+from qlog.io.sdlog_scan import ChunkResult, ScanState, margin, scan_chunk
+from qlog.io.sdlog_write import write_sdlog
 
 NAME = "sdlog"
 CHUNK_BYTES = 16 << 20

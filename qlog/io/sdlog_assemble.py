@@ -6,14 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
-from ..errors import FormatError, SchemaError
-from ..flight import STREAM_TYPES, Flight, FlightMeta, Source, kind_of
-from ..report import ImportReport, StreamReport, finish_report, sanitize_time
-from ..schema import field_columns, stream_fields
-from . import ImportOptions
-from .sdlog_decode import Decoded
-from .sdlog_layout import TYPE_NAMES, Layout, RecordSpec
+from qlog import __version__
+from qlog.errors import FormatError, SchemaError
+from qlog.flight import STREAM_TYPES, Flight, FlightMeta, Source, kind_of
+from qlog.report import ImportReport, StreamReport, finish_report, sanitize_time
+from qlog.schema import field_columns, stream_fields
+from qlog.io import ImportOptions
+from qlog.io.sdlog_decode import Decoded
+from qlog.io.sdlog_layout import TYPE_NAMES, Layout, RecordSpec
 
 
 def time_order(t: np.ndarray, keep: str) -> tuple[np.ndarray | None, int, int]:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .sdlog_layout import Layout
+from qlog.io.sdlog_layout import Layout
 
 FOLLOW_BYTES = 8192
 

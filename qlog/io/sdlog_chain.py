@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sdlog_buffer import RecordBuffer
+from qlog.io.sdlog_buffer import RecordBuffer
 
 SEGMENT_BYTES = 4096
 ANCHOR_BYTES = 128

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .sdlog_chain import Frames
-from .sdlog_layout import Layout, RecordSpec
-from .sdlog_scan import ChunkResult
+from qlog.io.sdlog_chain import Frames
+from qlog.io.sdlog_layout import Layout, RecordSpec
+from qlog.io.sdlog_scan import ChunkResult
 
 
 class Column:

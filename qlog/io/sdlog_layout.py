@@ -18,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import SchemaError
-from ..flight import STREAM_TYPES, kind_of
-from ..schema import load_schema
+from qlog.errors import SchemaError
+from qlog.flight import STREAM_TYPES, kind_of
+from qlog.schema import load_schema
 
 SCHEMA_NAME = "sdlog.records.json"
 

@@ -38,9 +38,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .sdlog_buffer import RecordBuffer
-from .sdlog_chain import ANCHOR_RECORDS, END, OVER, Chain, Frames
-from .sdlog_layout import Layout
+from qlog.io.sdlog_buffer import RecordBuffer
+from qlog.io.sdlog_chain import ANCHOR_RECORDS, END, OVER, Chain, Frames
+from qlog.io.sdlog_layout import Layout
 
 
 @dataclass

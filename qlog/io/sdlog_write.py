@@ -7,10 +7,10 @@ from typing import Any
 
 import numpy as np
 
-from ..atomic import write_bytes_atomic
-from ..flight import Imu, Motors
-from ..schema import field_columns
-from .sdlog_layout import load_record_schema
+from qlog.atomic import write_bytes_atomic
+from qlog.flight import Imu, Motors
+from qlog.schema import field_columns
+from qlog.io.sdlog_layout import load_record_schema
 
 _PACKING = {"packed": "packed", "aligned": "natural", "natural": "natural"}
 

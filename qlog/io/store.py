@@ -50,11 +50,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .. import __version__
-from ..errors import Issue, OutputError, SchemaError
-from ..flight import STREAM_TYPES, Flight, FlightMeta, Source, Stream, kind_of
-from ..jsonable import to_jsonable
-from ..schema import field_columns, flight_schema
+from qlog import __version__
+from qlog.errors import Issue, OutputError, SchemaError
+from qlog.flight import STREAM_TYPES, Flight, FlightMeta, Source, Stream, kind_of
+from qlog.jsonable import to_jsonable
+from qlog.schema import field_columns, flight_schema
 
 NAME = "flight"
 MANIFEST = "manifest.json"

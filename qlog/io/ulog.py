@@ -21,12 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__
-from ..errors import FormatError, Issue, MissingDataError, MissingDependencyError
-from ..flight import STREAM_TYPES, Flight, FlightMeta, Source, Stream, kind_of
-from ..report import ImportReport, StreamReport, finish_report
-from ..segments import with_segments
-from . import ImportOptions, px4, px4_state, sha256_of, ulog_frame
+from qlog import __version__
+from qlog.errors import FormatError, Issue, MissingDataError, MissingDependencyError
+from qlog.flight import STREAM_TYPES, Flight, FlightMeta, Source, Stream, kind_of
+from qlog.report import ImportReport, StreamReport, finish_report
+from qlog.segments import with_segments
+from qlog.io import ImportOptions, px4, px4_state, sha256_of, ulog_frame
 
 NAME = "ulog"
 MAGIC = ulog_frame.MAGIC

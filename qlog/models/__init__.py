@@ -23,11 +23,11 @@ class NotFittedError(ValueError, AttributeError):
     """A model was used before ``fit`` (same bases as scikit-learn's ``NotFittedError``)."""
 
 
-from .features import QUANTITIES, Column, FeatureSpec, build_inputs
-from .incremental import IncrementalLeastSquares, IncrementalSSGPR
-from .ridge import BayesianLinearRegression
-from .ssgpr import SparseSpectrumGP
-from .stats import SufficientStats, accumulate_stats
+from qlog.models.features import QUANTITIES, Column, FeatureSpec, build_inputs
+from qlog.models.incremental import IncrementalLeastSquares, IncrementalSSGPR
+from qlog.models.ridge import BayesianLinearRegression
+from qlog.models.ssgpr import SparseSpectrumGP
+from qlog.models.stats import SufficientStats, accumulate_stats
 
 __all__ = [
     "QUANTITIES", "BayesianLinearRegression", "Column", "FeatureSpec", "IncrementalLeastSquares",

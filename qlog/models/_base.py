@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from . import NotFittedError
+from qlog.models import NotFittedError
 
 
 class Model:

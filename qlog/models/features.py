@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from .. import rotations
-from ..errors import MissingDataError
+from qlog import rotations
+from qlog.errors import MissingDataError
 
 
 @dataclass(frozen=True)

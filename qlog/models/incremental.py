@@ -15,9 +15,9 @@ import math
 import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
 
-from . import spectral
-from ._base import check_X, single_threaded_blas
-from .cholesky import block_modify, rank_one
+from qlog.models import spectral
+from qlog.models._base import check_X, single_threaded_blas
+from qlog.models.cholesky import block_modify, rank_one
 
 BLOCK_ROWS = 1024
 """Samples per block in :meth:`IncrementalLeastSquares.update_features_many`."""
@@ -200,7 +200,7 @@ class IncrementalSSGPR(IncrementalLeastSquares):
     @classmethod
     def from_model(cls, model, window: int | None = None) -> IncrementalSSGPR:
         """Continue from a fitted :class:`~qlog.models.SparseSpectrumGP` (its posterior is the prior)."""
-        from ._base import check_is_fitted
+        from qlog.models._base import check_is_fitted
 
         check_is_fitted(model, "coef_", "IncrementalSSGPR.from_model")
         k = None if model.phi_t_y_.ndim == 1 else model.phi_t_y_.shape[1]
@@ -248,7 +248,7 @@ class IncrementalSSGPR(IncrementalLeastSquares):
 
     def to_model(self):
         """A fitted :class:`~qlog.models.SparseSpectrumGP` holding the current state (for export)."""
-        from .ssgpr import SparseSpectrumGP
+        from qlog.models.ssgpr import SparseSpectrumGP
 
         m, d = self.omega.shape
         gp = SparseSpectrumGP(n_features=m, optimize=False)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
 
-from ._base import Model, check_is_fitted, check_X, check_Xy, cholesky_lower
-from .stats import CHUNK_ROWS, SufficientStats, accumulate_stats
+from qlog.models._base import Model, check_is_fitted, check_X, check_Xy, cholesky_lower
+from qlog.models.stats import CHUNK_ROWS, SufficientStats, accumulate_stats
 
 
 class BayesianLinearRegression(Model):

@@ -25,9 +25,9 @@ import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
 from scipy.optimize import minimize
 
-from . import spectral
-from ._base import Model, check_is_fitted, check_X, check_Xy, cholesky_lower, single_threaded_blas
-from .stats import CHUNK_ROWS, SufficientStats
+from qlog.models import spectral
+from qlog.models._base import Model, check_is_fitted, check_X, check_Xy, cholesky_lower, single_threaded_blas
+from qlog.models.stats import CHUNK_ROWS, SufficientStats
 
 
 class SparseSpectrumGP(Model):

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ._base import single_threaded_blas
+from qlog.models._base import single_threaded_blas
 
 CHUNK_ROWS = 50_000
 """Rows per chunk: large enough for BLAS efficiency, small enough for ~40 MB of features."""

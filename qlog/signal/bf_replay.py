@@ -30,9 +30,9 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
-from .._numba_cache import njit
-from ..flight import Imu, Motors, Thrust
-from .notch_firmware import betaflight_rpm_bank
+from qlog._numba_cache import njit
+from qlog.flight import Imu, Motors, Thrust
+from qlog.signal.notch_firmware import betaflight_rpm_bank
 
 __all__ = ["dyn_lpf_cutoff_hz", "pt1_gain", "replay_betaflight_gyro"]
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._numba_cache import njit
+from qlog._numba_cache import njit
 
 __all__ = [
     "PI_F32",

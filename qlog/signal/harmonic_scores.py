@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .harmonics import MIN_BACKGROUND_BINS, NEIGHBOURHOOD_HZ, HarmonicLines
+from qlog.signal.harmonics import MIN_BACKGROUND_BINS, NEIGHBOURHOOD_HZ, HarmonicLines
 
 THRESHOLD_DB = 6.0
 """A line carries noise when its median band-to-background ratio reaches this."""

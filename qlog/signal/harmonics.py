@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..units import rpm_to_hz
+from qlog.units import rpm_to_hz
 
 REL_WIDTH = 0.02
 """Band half-width as a fraction of the (unfolded) line frequency."""

@@ -25,7 +25,7 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 from scipy import optimize, signal
 
-from .fasttrig import cos_approx, sin_approx, tan_approx
+from qlog.signal.fasttrig import cos_approx, sin_approx, tan_approx
 
 __all__ = [
     "FORMS",

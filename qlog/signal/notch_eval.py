@@ -24,13 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import MissingDataError
-from ..flight import Flight, Imu, Motors
-from ..jsonable import to_jsonable
-from .notch import bank_metrics, design_comparison, design_notch
-from .notch_bands import BandPower, complementary_table, fold_hz, notch_centres
-from .notch_kernel import notch_cascade, rpm_to_notch_freqs, smooth_rpm
-from .notch_replay import FIRMWARES, detect_stale, firmware_settings_like, ideal_rpm, replay_firmware
+from qlog.errors import MissingDataError
+from qlog.flight import Flight, Imu, Motors
+from qlog.jsonable import to_jsonable
+from qlog.signal.notch import bank_metrics, design_comparison, design_notch
+from qlog.signal.notch_bands import BandPower, complementary_table, fold_hz, notch_centres
+from qlog.signal.notch_kernel import notch_cascade, rpm_to_notch_freqs, smooth_rpm
+from qlog.signal.notch_replay import FIRMWARES, detect_stale, firmware_settings_like, ideal_rpm, replay_firmware
 
 __all__ = ["AXES", "NotchAnalysis", "NotchSignals", "notch_analysis", "notch_report"]
 
@@ -287,7 +287,7 @@ def notch_analysis(
         "notes": notes,
     }
     if "imu_filtered" in flight.streams and any(str(k).startswith("IMU_GYRO_") for k in flight.meta.params):
-        from .notch_onboard import replay_onboard_gyro
+        from qlog.signal.notch_onboard import replay_onboard_gyro
 
         raw_name = "imu_raw" if "imu_raw" in flight.streams else imu_name
         filt = flight.streams["imu_filtered"]
@@ -295,7 +295,7 @@ def notch_analysis(
             onboard = replay_onboard_gyro(flight.meta.params, flight.streams[raw_name], filt, motors)
             report["onboard_replay"] = {"raw_stream": raw_name, "filtered_stream": "imu_filtered", **onboard}
     if optimize:
-        from .notch_optimize import optimize_notch
+        from qlog.signal.notch_optimize import optimize_notch
 
         report["optimize"] = optimize_notch(x, line_hz, med_rpm, fs, formula, phase_budget_deg, budget_freq_hz,
                                             fold_aliased=fold_aliased, fold_min_hz=fmin_fold)

@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._numba_cache import njit
-from .fasttrig import cos_approx_core, sin_approx_core
+from qlog._numba_cache import njit
+from qlog.signal.fasttrig import cos_approx_core, sin_approx_core
 
 __all__ = ["ardupilot_harmonic_bank", "betaflight_rpm_bank", "px4_dnf_bank"]
 
@@ -224,7 +224,7 @@ def betaflight_rpm_bank(
     pole pairs / 60). The PT1 on it starts at the first sample (the firmware's has long settled).
     Returns y (N, C) float64.
     """
-    from .fasttrig import _CONSTS32
+    from qlog.signal.fasttrig import _CONSTS32
 
     w = np.zeros(harmonics, np.float32)
     for i in range(harmonics):
@@ -355,7 +355,7 @@ def ardupilot_harmonic_bank(
     -------
     y : (N, C) float64.
     """
-    from .notch import ardupilot_q
+    from qlog.signal.notch import ardupilot_q
 
     if composite not in (1, 2, 3):
         raise ValueError(f"composite must be 1, 2 or 3, got {composite}")

@@ -25,9 +25,9 @@ import math
 
 import numpy as np
 
-from .._numba_cache import njit
-from .fasttrig import _CONSTS32, _CONSTS64, cos_approx_core, sin_approx_core, tan_approx_core
-from .notch import design_notch
+from qlog._numba_cache import njit
+from qlog.signal.fasttrig import _CONSTS32, _CONSTS64, cos_approx_core, sin_approx_core, tan_approx_core
+from qlog.signal.notch import design_notch
 
 __all__ = ["notch_cascade", "notch_cascade_reference", "rpm_to_notch_freqs", "smooth_rpm"]
 

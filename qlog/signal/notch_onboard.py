@@ -21,10 +21,10 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
-from ..flight import Imu, Motors
-from .notch import design_notch
-from .notch_firmware import px4_dnf_bank
-from .notch_replay import detect_stale, rpm_on
+from qlog.flight import Imu, Motors
+from qlog.signal.notch import design_notch
+from qlog.signal.notch_firmware import px4_dnf_bank
+from qlog.signal.notch_replay import detect_stale, rpm_on
 
 __all__ = ["px4_gyro_chain", "replay_onboard_gyro"]
 

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from .notch import bank_metrics, design_notch
-from .notch_bands import notch_centres
-from .notch_kernel import notch_cascade
+from qlog.signal.notch import bank_metrics, design_notch
+from qlog.signal.notch_bands import notch_centres
+from qlog.signal.notch_kernel import notch_cascade
 
 __all__ = ["Q_GRID", "optimize_notch"]
 

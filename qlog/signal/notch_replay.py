@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from ..flight import Motors
-from ..report import STALE_MIN_S, stale_channels
-from .notch_firmware import ardupilot_harmonic_bank, betaflight_rpm_bank, px4_dnf_bank
+from qlog.flight import Motors
+from qlog.report import STALE_MIN_S, stale_channels
+from qlog.signal.notch_firmware import ardupilot_harmonic_bank, betaflight_rpm_bank, px4_dnf_bank
 
 __all__ = [
     "ARDUPILOT_DEFAULTS",

@@ -39,21 +39,13 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import Issue, MissingDataError
-from ..flight import Flight, Motors
-from .harmonics import frame_average
-from .rotor_map import CommandFrequencyMap, fit_command_map, map_degree
-from .rotor_quality import (
-    CONFIRM_DB,
-    FUNDAMENTAL_DB,
-    assess_quality,
-    detect_lines,
-    no_estimate,
-    pick_branch,
-    search_margins,
-)
-from .rotor_spectrum import LineSpectrum, line_spectrum
-from .rotor_track import refine_motor_gains, refine_power_map, search_power_map, track_group_scale
+from qlog.errors import Issue, MissingDataError
+from qlog.flight import Flight, Motors
+from qlog.signal.harmonics import frame_average
+from qlog.signal.rotor_map import CommandFrequencyMap, fit_command_map, map_degree
+from qlog.signal.rotor_quality import CONFIRM_DB, FUNDAMENTAL_DB, assess_quality, detect_lines, no_estimate, pick_branch, search_margins
+from qlog.signal.rotor_spectrum import LineSpectrum, line_spectrum
+from qlog.signal.rotor_track import refine_motor_gains, refine_power_map, search_power_map, track_group_scale
 
 __all__ = ["RotorEstimate", "estimate_rotor_frequencies", "with_estimated_motors"]
 

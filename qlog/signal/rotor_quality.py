@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from .rotor_spectrum import LineSpectrum, line_db
+from qlog.signal.rotor_spectrum import LineSpectrum, line_db
 
 __all__ = [
     "CONFIRM_DB",

@@ -16,8 +16,8 @@ import numpy as np
 from scipy.ndimage import percentile_filter
 from scipy.signal import ShortTimeFFT, get_window
 
-from .harmonics import fold_frequency
-from .spectrum import contiguous_runs, frame_layout
+from qlog.signal.harmonics import fold_frequency
+from qlog.signal.spectrum import contiguous_runs, frame_layout
 
 __all__ = ["LineSpectrum", "comb_score", "line_db", "line_spectrum"]
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .rotor_spectrum import LineSpectrum, comb_score
+from qlog.signal.rotor_spectrum import LineSpectrum, comb_score
 
 __all__ = ["GAMMAS", "refine_motor_gains", "refine_power_map", "search_power_map", "track_group_scale"]
 

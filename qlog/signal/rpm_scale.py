@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import median_filter
 
-from .harmonics import fold_frequency
-from .spectrum import to_db
+from qlog.signal.harmonics import fold_frequency
+from qlog.signal.spectrum import to_db
 
 FACTOR_RANGE = (0.05, 20.0)
 MIN_SCORE_DB = 3.0

@@ -18,12 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import MissingDataError
-from ..flight import Flight
-from .harmonic_scores import THRESHOLD_DB, score_lines, summarize_lines
-from .harmonics import HarmonicLines, harmonic_lines, rotor_hz_of_frames
-from .rpm_scale import check_rpm_scale
-from .spectrum import Spectrogram, stamped_spectrogram
+from qlog.errors import MissingDataError
+from qlog.flight import Flight
+from qlog.signal.harmonic_scores import THRESHOLD_DB, score_lines, summarize_lines
+from qlog.signal.harmonics import HarmonicLines, harmonic_lines, rotor_hz_of_frames
+from qlog.signal.rpm_scale import check_rpm_scale
+from qlog.signal.spectrum import Spectrogram, stamped_spectrogram
 
 AXES = {"gyro_x": ("gyro_b_rad_s", 0, "rad/s"), "gyro_y": ("gyro_b_rad_s", 1, "rad/s"),
         "gyro_z": ("gyro_b_rad_s", 2, "rad/s"), "accel_x": ("accel_b_m_s2", 0, "m/s^2"),

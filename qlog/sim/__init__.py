@@ -19,10 +19,10 @@ sample (the command in force at that instant), ``motors_true`` the true rotor sp
 
 from __future__ import annotations
 
-from .control import Controller, Gains
-from .result import SimResult, SimStates, default_vehicle
-from .scenario import simulate
-from .trajectories import SCENARIOS, ReferenceSample, Trajectory
+from qlog.sim.control import Controller, Gains
+from qlog.sim.result import SimResult, SimStates, default_vehicle
+from qlog.sim.scenario import simulate
+from qlog.sim.trajectories import SCENARIOS, ReferenceSample, Trajectory
 
 __all__ = ["SCENARIOS", "Controller", "Gains", "ReferenceSample", "SimResult", "SimStates", "Trajectory",
            "default_vehicle", "simulate"]

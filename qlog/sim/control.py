@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..units import G0_M_S2
-from ..vehicle import Vehicle
+from qlog.units import G0_M_S2
+from qlog.vehicle import Vehicle
 
 
 @dataclass(frozen=True)

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from ..units import G0_M_S2, RAD_S_PER_RPM
-from ..vehicle import Vehicle
+from qlog.units import G0_M_S2, RAD_S_PER_RPM
+from qlog.vehicle import Vehicle
 
 
 @dataclass(frozen=True)

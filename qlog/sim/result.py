@@ -10,10 +10,10 @@ from typing import Any
 
 import numpy as np
 
-from ..atomic import write_text_atomic
-from ..flight import Flight
-from ..jsonable import to_jsonable
-from ..vehicle import Vehicle, vehicle_from_dict
+from qlog.atomic import write_text_atomic
+from qlog.flight import Flight
+from qlog.jsonable import to_jsonable
+from qlog.vehicle import Vehicle, vehicle_from_dict
 
 SAVE_FORMATS = ("sdlog", "flight")
 
@@ -83,12 +83,12 @@ class SimResult:
         out.mkdir(parents=True, exist_ok=True)
         truth = dict(self.truth)
         if format == "flight":
-            from ..io.store import save_flight
+            from qlog.io.store import save_flight
 
             log = Path(save_flight(self.flight, out / "flight.qlog"))
             truth["log"] = {"format": "flight", "file": log.name}
         else:
-            from ..io.sdlog import write_sdlog
+            from qlog.io.sdlog import write_sdlog
 
             log = out / "flight.bin"
             info = write_sdlog(log, self.flight.imu, self.flight.motors, self.vehicle.gyro_scale,

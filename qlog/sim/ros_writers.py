@@ -18,16 +18,16 @@ from typing import Any
 
 import numpy as np
 
-from .. import rotations as rot
-from ..flight import Flight, kind_of
-from ..units import rpm_to_rad_s
+from qlog import rotations as rot
+from qlog.flight import Flight, kind_of
+from qlog.units import rpm_to_rad_s
 
 DEFAULT_TOPICS = {"imu": "/imu", "odometry": "/odom", "motors": None}
 """Stream -> topic. motors (None): ``/command/motor_speed`` if commanded, else ``/motor_speed``."""
 
 
 def _typestore(ros1: bool) -> Any:
-    from ..io.ros_msgs import base_typestore
+    from qlog.io.ros_msgs import base_typestore
 
     return base_typestore("noetic" if ros1 else "humble")
 

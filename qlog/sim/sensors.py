@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import lfilter
 
-from .. import rotations as rot
+from qlog import rotations as rot
 
 HARMONICS = 6
 """Vibration harmonics of each rotor's rotation frequency (thesis Appendix A.2.2, Fig. A.4)."""

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import rotations as rot
-from ..flight import Flight
+from qlog import rotations as rot
+from qlog.flight import Flight
 
 MAGIC = b"ULog\x01\x12\x35"
 SYNC = b"\x2f\x73\x13\x20\x25\x0c\xbb\x12"

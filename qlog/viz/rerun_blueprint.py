@@ -6,7 +6,7 @@ from collections.abc import Collection, Mapping, Sequence
 from fnmatch import fnmatch
 from typing import Any
 
-from .rerun_recording import rr
+from qlog.viz.rerun_recording import rr
 
 rrb = rr.blueprint
 

@@ -23,21 +23,12 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .. import rotations
-from ..dynamics.nominal import thrust_torque
-from ..flight import Flight, Imu, kind_of
-from ..units import G0_M_S2
-from ..vehicle import Vehicle
-from .rerun_recording import (
-    AXIS_COLOURS,
-    SERIES_COLOURS,
-    Recording,
-    colormap,
-    decimate_index,
-    new_recording,
-    require_rows,
-    rr,
-)
+from qlog import rotations
+from qlog.dynamics.nominal import thrust_torque
+from qlog.flight import Flight, Imu, kind_of
+from qlog.units import G0_M_S2
+from qlog.vehicle import Vehicle
+from qlog.viz.rerun_recording import AXIS_COLOURS, SERIES_COLOURS, Recording, colormap, decimate_index, new_recording, require_rows, rr
 
 XYZ = ("x", "y", "z")
 SERIES_FIELDS = {

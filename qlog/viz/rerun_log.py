@@ -20,20 +20,14 @@ from typing import Any
 
 import numpy as np
 
-from ..atomic import output_errors
-from ..errors import FormatError, OutputError
-from ..flight import Flight, Imu
-from ..vehicle import Vehicle, load_vehicle
-from .rerun_blueprint import make_blueprint
-from .rerun_flight import log_flight
-from .rerun_pipelines import (
-    log_gap,
-    log_model_prediction,
-    log_notch_responses,
-    log_spectrogram,
-    log_spectrogram_result,
-)
-from .rerun_recording import PART_KINDS, Recording, new_recording, recording_id_for, rr
+from qlog.atomic import output_errors
+from qlog.errors import FormatError, OutputError
+from qlog.flight import Flight, Imu
+from qlog.vehicle import Vehicle, load_vehicle
+from qlog.viz.rerun_blueprint import make_blueprint
+from qlog.viz.rerun_flight import log_flight
+from qlog.viz.rerun_pipelines import log_gap, log_model_prediction, log_notch_responses, log_spectrogram, log_spectrogram_result
+from qlog.viz.rerun_recording import PART_KINDS, Recording, new_recording, recording_id_for, rr
 
 VIEWER_PORT = 9876
 WEB_GRPC_PORT = 9877

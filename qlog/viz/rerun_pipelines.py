@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .rerun_recording import MAGMA, SERIES_COLOURS, Recording, colormap, path_part, require_rows, rr
+from qlog.viz.rerun_recording import MAGMA, SERIES_COLOURS, Recording, colormap, path_part, require_rows, rr
 
 DYNAMIC_RANGE_DB = 60.0
 MIN_ASPECT = 1.5
@@ -99,7 +99,7 @@ def log_spectrogram(rec: Recording, f_hz: np.ndarray, t_s: np.ndarray, psd_db: n
 def log_spectrogram_result(rec: Recording, result: Any, axes: Sequence[str] | None = None,
                            prefix: str = "spectrogram") -> Recording:
     """Log every axis (or ``axes``) of a :class:`qlog.signal.spectrogram.SpectrogramResult`, lines included."""
-    from ..signal.spectrum import to_db
+    from qlog.signal.spectrum import to_db
 
     spec, lines = result.spectrogram, result.lines
     for a, axis in enumerate(result.axes):

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import MissingDependencyError
-from ..flight import Flight
+from qlog.errors import MissingDependencyError
+from qlog.flight import Flight
 
 try:
     import rerun as rr

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import write_bytes_atomic
-from ..signal.spectrogram import SpectrogramResult
-from ..signal.spectrum import to_db
+from qlog.atomic import write_bytes_atomic
+from qlog.signal.spectrogram import SpectrogramResult
+from qlog.signal.spectrum import to_db
 
 MOTOR_COLOURS = ("#00e5ff", "#ff4fd8", "#b6ff3b", "#ffb000", "#ff3b3b", "#8f7dff", "#ffffff", "#3bff9d")
 DYNAMIC_RANGE_DB = 60.0
