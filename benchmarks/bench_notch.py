@@ -65,7 +65,6 @@ def synthesize(minutes: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 def qlog_filter(x: np.ndarray, rpm: np.ndarray, formula: str) -> np.ndarray:
     from qlog.signal.notch_kernel import notch_cascade, rpm_to_notch_freqs
-
     f0 = rpm_to_notch_freqs(rpm, FS_HZ, HARMONICS, TAU_S)
     return notch_cascade(x, f0, FS_HZ, Q, form=formula, trig="fast", dtype=np.float32)
 
@@ -85,7 +84,6 @@ def cold_compile_s(formula: str) -> float:
 def build_c(work: Path, formula: str) -> Path:
     from qlog.export.notch_c import export_notch_c
     from qlog.export.notch_params import NotchSettings
-
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         sys.exit("no C compiler (cc / gcc) on PATH: the C baseline cannot be built")

@@ -34,8 +34,7 @@ T0_NS = 1_700_000_000_000_000_000
 
 def imu_messages(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(raw (n, size) uint8 CDR messages, stamps_ns, gyro (n, 3), accel (n, 3)) from a rosbags template."""
-    from qlog.io.ros_msgs import base_typestore
-
+    from qlog.io.ros.msgs import base_typestore
     ts = base_typestore("humble")
     T = ts.types
     vec = T["geometry_msgs/msg/Vector3"]
@@ -72,8 +71,7 @@ def write_files(root: Path, n: int) -> tuple[Path, Path]:
     from rosbags.rosbag2 import StoragePlugin
     from rosbags.rosbag2 import Writer as Bag2Writer
 
-    from qlog.io.ros_msgs import base_typestore
-
+    from qlog.io.ros.msgs import base_typestore
     ts = base_typestore("humble")
     raw, stamps, _, _ = imu_messages(n)
     mcap_path = root / "imu_1m.mcap"
@@ -99,8 +97,7 @@ def write_files(root: Path, n: int) -> tuple[Path, Path]:
 def anchor_mcap(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     from mcap.reader import make_reader
 
-    from qlog.io.ros_msgs import base_typestore
-
+    from qlog.io.ros.msgs import base_typestore
     ts = base_typestore("humble")
     stamps, gyro, accel = [], [], []
     with open(path, "rb") as f:
@@ -116,8 +113,7 @@ def anchor_mcap(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def anchor_rosbag2(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     from rosbags.rosbag2 import Reader
 
-    from qlog.io.ros_msgs import base_typestore
-
+    from qlog.io.ros.msgs import base_typestore
     ts = base_typestore("humble")
     stamps, gyro, accel = [], [], []
     with Reader(path) as r:

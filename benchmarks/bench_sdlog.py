@@ -28,16 +28,15 @@ from pathlib import Path
 import numpy as np
 
 from qlog.flight import Imu, Motors
-from qlog.io.sdlog import write_sdlog
+from qlog.io.sdlog.reader import write_sdlog
 
 GYRO, ACCEL = 1.0652644e-3, 4.7884e-3
 
 CHILD = r"""
 import json, resource, sys, time
-import qlog.io.sdlog as sd
-import qlog.io.sdlog_assemble as asm
+import qlog.io.sdlog.reader as sd
+import qlog.io.sdlog.assemble as asm
 from qlog.io import ImportOptions
-
 def rss_bytes():
     with open("/proc/self/statm") as fh:
         return int(fh.read().split()[1]) * resource.getpagesize()
@@ -57,7 +56,7 @@ def timed(mod, name):
         return out
     setattr(mod, name, g)
 
-import qlog.report as rp
+import qlog.io.report as rp
 timed(sd, "scan_file"); timed(sd, "assemble_flight"); timed(asm, "finish_report"); timed(rp, "stale_channels")
 path = sys.argv[1]
 with open("/proc/self/clear_refs", "w") as fh:
@@ -147,10 +146,10 @@ def main() -> None:
           f"of {len(runs)} ({r['seconds']:.2f} s best; status {r['status']}, {r['records']} records)")
     print(f"  breakdown (best): scan+decode {r['scan_decode_s']:.2f} s "
           f"({size / 1e6 / r['scan_decode_s']:.0f} MB/s), build streams {r['assemble_s']:.2f} s, "
-          f"qlog.report.finish_report {r['finish_report_s']:.2f} s (of which stale_channels "
+          f"qlog.io.report.finish_report {r['finish_report_s']:.2f} s (of which stale_channels "
           f"{r['stale_channels_s']:.2f} s)")
     mine = r["seconds"] - r["finish_report_s"]
-    print(f"  qlog.io.sdlog alone (read minus finish_report): {size / 1e6 / mine:.0f} MB/s")
+    print(f"  qlog.io.sdlog.reader alone (read minus finish_report): {size / 1e6 / mine:.0f} MB/s")
     print(f"struct per record : {base:7.1f} MB/s (parsed the first {base_bytes / 1e6:.0f} MB, "
           f"{base_records} records, in {base_s:.2f} s; extrapolated to the whole file: "
           f"{size / 1e6 / base:.1f} s)")

@@ -13,23 +13,20 @@ from qlog._numba_cache import configure as _configure_numba
 
 _configure_numba()  # before any kernel module is imported: numba picks cache folders while decorating
 
+from qlog._version import __version__
 from qlog.errors import FormatError, Issue, QlogError, SchemaError, UnknownFormatError, VehicleError
 from qlog.flight import Battery, Flight, FlightMeta, Imu, Motors, Odometry, Reference, Source, Stream, Thrust
-
-__version__ = "0.1.0"
 
 
 def load(path, **options) -> Flight:
     """Import any supported source (or a saved ``.qlog`` flight). See :func:`qlog.io.load`."""
     from qlog.io import load as _load
-
     return _load(path, **options)
 
 
 def save(flight: Flight, path) -> None:
     """Save a flight atomically as a ``NAME.qlog/`` directory. See :func:`qlog.io.store.save_flight`."""
     from qlog.io.store import save_flight
-
     save_flight(flight, path)
 
 

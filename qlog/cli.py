@@ -19,7 +19,7 @@ from typing import Any
 
 import click
 
-from qlog import __version__
+from qlog._version import __version__
 from qlog.errors import QlogError
 
 EXAMPLES = {
@@ -147,7 +147,6 @@ def _output(folder: bool = False) -> Callable[[click.Context, click.Parameter, A
     def check(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
         if value is not None:
             from qlog.atomic import check_output
-
             check_output(value, folder=folder)
         return value
 
@@ -158,7 +157,6 @@ def _model_file(ctx: click.Context, param: click.Parameter, value: Path | None) 
     """Click callback: a model path must be a readable regular file (a FIFO or device would block the read)."""
     if value is not None:
         from qlog.io import check_source
-
         check_source(value, what="a model file (model.json)", folder_ok=False)
     return value
 
@@ -230,9 +228,8 @@ def import_cmd(srcs: tuple[Path, ...], output: Path, align: str | float, vehicle
                gyro_scale: float | None, accel_scale: float | None, mapping: dict[str, str], segment: int | None,
                as_json: bool) -> None:
     """Import flight logs (several recorders of one flight are merged and aligned) into NAME.qlog."""
-    from qlog.pipeline import import_flight
-    from qlog.render import info_text
-
+    from qlog.app.pipeline import import_flight
+    from qlog.app.render import info_text
     result = import_flight(list(srcs) if len(srcs) > 1 else srcs[0], output, vehicle=vehicle,
                            gyro_scale=gyro_scale, accel_scale=accel_scale, mapping=mapping, segment=segment,
                            progress_label="import", align=align)
@@ -246,9 +243,8 @@ def import_cmd(srcs: tuple[Path, ...], output: Path, align: str | float, vehicle
 def info_cmd(src: Path, vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
              mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
     """Streams, rates, duration, gaps and the integrity report of a log, a flight, or every log in a folder."""
-    from qlog.pipeline import info_many
-    from qlog.render import info_text
-
+    from qlog.app.pipeline import info_many
+    from qlog.app.render import info_text
     results = info_many(src, vehicle=vehicle, gyro_scale=gyro_scale, accel_scale=accel_scale, mapping=mapping,
                         segment=segment)
     failed = False
@@ -282,9 +278,8 @@ def simulate_cmd(scenario: str, output: Path, effects: tuple[str, ...], fmt: str
                  duration: float | None, vehicle: Path | None, imu_rate: float, odom_rate: float,
                  no_vibration: bool, as_json: bool) -> None:
     """Simulate a closed-loop flight with known truth (and optional hidden effects)."""
-    from qlog.pipeline import simulate_to
-    from qlog.render import simulate_text
-
+    from qlog.app.pipeline import simulate_to
+    from qlog.app.render import simulate_text
     try:
         result = simulate_to(scenario, output, effects=effects, fmt=fmt, seed=seed, duration_s=duration,
                              vehicle=vehicle, imu_rate_hz=imu_rate, odom_rate_hz=odom_rate,
@@ -296,8 +291,7 @@ def simulate_cmd(scenario: str, output: Path, effects: tuple[str, ...], fmt: str
 
 def _load(src: Path | tuple[Path, ...], vehicle: Path | None, gyro_scale: float | None,
           accel_scale: float | None, mapping: dict[str, str], segment: int | None, align: str | float = "auto"):
-    from qlog.pipeline import load_sources
-
+    from qlog.app.pipeline import load_sources
     return load_sources(list(src) if isinstance(src, tuple) else src, vehicle, gyro_scale, accel_scale, mapping,
                         segment, align)
 
@@ -320,9 +314,8 @@ def spectrogram_cmd(src: Path, axes: tuple[str, ...], harmonics: int, window_s: 
                     rerun: Path | None, vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
                     mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
     """IMU spectrogram with each rotor's harmonic lines, alias-aware, scored in dB above background."""
-    from qlog.render import spectrogram_text
-    from qlog.vibration import spectrogram
-
+    from qlog.app.render import spectrogram_text
+    from qlog.app.vibration import spectrogram
     flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
     _emit(click.get_current_context(), spectrogram(flight, axes or None, harmonics, window_s, png, rerun=rerun),
           spectrogram_text, as_json)
@@ -351,14 +344,12 @@ def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: 
               vehicle: Path | None, gyro_scale: float | None, accel_scale: float | None,
               mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
     """Design static and RPM-tracking notch filters, evaluate them on the log, export firmware settings."""
-    from qlog.render import notch_text
-    from qlog.vibration import notch
-
+    from qlog.app.render import notch_text
+    from qlog.app.vibration import notch
     if export and output is None:
         raise click.UsageError("--export needs -o OUT")
     if output is not None:
         from qlog.atomic import check_output
-
         check_output(output, folder=export == "c")
     flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
     result = notch(flight, q=q, harmonics=harmonics, formula=formula, rpm_smoothing_s=rpm_smoothing, mode=mode,
@@ -396,10 +387,9 @@ def fit_cmd(srcs: tuple[Path, ...], target: str, model: str, features: str, n_fe
             rerun: Path | None, align: str | float, vehicle: Path | None, gyro_scale: float | None,
             accel_scale: float | None, mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
     """Fit (or --apply) an acceleration / angular-acceleration disturbance model, validated on held-out data."""
-    from qlog.modelling import apply, fit
-    from qlog.render import fit_text
+    from qlog.app.modelling import apply, fit
+    from qlog.app.render import fit_text
     from qlog.vehicle import load_vehicle
-
     veh = load_vehicle(vehicle) if vehicle is not None else None
     flights = [_load(s, vehicle, gyro_scale, accel_scale, mapping, segment) for s in srcs]
     if apply_path is not None:
@@ -422,8 +412,7 @@ def fit_cmd(srcs: tuple[Path, ...], target: str, model: str, features: str, n_fe
 @common
 def export_cmd(model: Path, c_dir: Path, prefix: str, as_json: bool) -> None:
     """Export a fitted model.json as dependency-free C99 for onboard use."""
-    from qlog.modelling import export_model
-
+    from qlog.app.modelling import export_model
     result = export_model(model, c_dir, prefix)
     _emit(click.get_current_context(), result,
           lambda d: f"wrote {len(d['files'])} files for {d['target'].get('name', 'the model')}: "
@@ -448,10 +437,9 @@ def gap_cmd(srcs: tuple[Path, ...], max_effects: int, holdout: float, output: Pa
             rerun: Path | None, seed: int, align: str | float, vehicle: Path | None, gyro_scale: float | None,
             accel_scale: float | None, mapping: dict[str, str], segment: int | None, as_json: bool) -> None:
     """What is my simulator missing? Name the missing physical effect, fit it, show the gap shrink on held-out data."""
-    from qlog.modelling import gap
-    from qlog.render import gap_text
+    from qlog.app.modelling import gap
+    from qlog.app.render import gap_text
     from qlog.vehicle import load_vehicle
-
     if vehicle is None:
         raise click.UsageError("qlog gap needs --vehicle (the nominal model)")
     if png and output is None:
@@ -475,13 +463,11 @@ def view_cmd(src: Path, output: Path | None, spawn: bool, web: bool, vehicle: Pa
              gyro_scale: float | None, accel_scale: float | None, mapping: dict[str, str], segment: int | None,
              as_json: bool) -> None:
     """Write the flight as a Rerun recording: 3D pose, rotors, path, time series, with a layout."""
-    from qlog.render import view_text
+    from qlog.app.render import view_text
     from qlog.viz.rerun_log import view_flight
-
     out = output if output is not None else Path(src.stem + ".rrd")
     if output is None:
         from qlog.atomic import check_output
-
         check_output(out)
     flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
     result = view_flight(flight, out, vehicle=vehicle, spawn=spawn, web=web)
@@ -505,9 +491,8 @@ def view_cmd(src: Path, output: Path | None, spawn: bool, web: bool, vehicle: Pa
 @common
 def demo_cmd(output: Path, samples: Path | None, as_json: bool) -> None:
     """Run the main job end to end on the bundled sample logs."""
-    from qlog.demo import run_demo
-    from qlog.render import demo_text
-
+    from qlog.app.demo import run_demo
+    from qlog.app.render import demo_text
     result = run_demo(output, samples)
     _emit(click.get_current_context(), result, demo_text, as_json)
 

@@ -249,7 +249,7 @@ class FlightMeta:
     vehicle : str or None
         Path of the vehicle file used at import, if any.
     report : dict
-        The import report (:mod:`qlog.report`), JSON-able.
+        The import report (:mod:`qlog.io.report`), JSON-able.
     issues : tuple of Issue
     params : dict
         Firmware parameters and header fields kept from the source.

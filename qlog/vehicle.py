@@ -281,7 +281,6 @@ def vehicle_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Vehicl
     if not isinstance(effects, Mapping):
         raise VehicleError(f"{source}: [effects] must be a table of effect tables, found {_found(effects)}")
     from qlog.effects import validate_effect
-
     checked = {}
     for ename, params in effects.items():
         if isinstance(params, Mapping):

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.signal import decimate
 
-from qlog.align import AlignmentError, align_flights, chance_std, masked_ncc, observables
 from qlog.flight import Battery, Flight, FlightMeta, Imu, Odometry
 from qlog.io import load
 from qlog.sim import simulate
+from qlog.sync.align import AlignmentError, align_flights, chance_std, masked_ncc, observables
 from qlog.timebase import shift_flight, unmap_time
 
 OFFSET_S = 3.7123457

@@ -7,7 +7,7 @@ import pytest
 import qlog.io
 from qlog.errors import MissingDataError
 from qlog.export import export_c, load_model
-from qlog.fit import apply_model, fit_flights, split_masks
+from qlog.fit.pipeline import apply_model, fit_flights, split_masks
 from qlog.models import BayesianLinearRegression, SparseSpectrumGP
 from qlog.sim import simulate
 

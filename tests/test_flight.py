@@ -60,8 +60,7 @@ def test_window_partition_identity(n, a, b):
 
 
 def test_stale_motor_channel_detected_but_not_across_gaps():
-    from qlog.report import stale_channels
-
+    from qlog.io.report import stale_channels
     t = np.arange(2000) * 0.002
     rpm = 6000 + 50 * np.sin(np.outer(t, [3.0, 4.0, 5.0, 6.0]))
     rpm[500:1500, 2] = rpm[500, 2]  # ESC 3 stops reporting for 2 s

@@ -262,7 +262,6 @@ def test_failed_write_keeps_the_existing_output(tiny_log, tmp_path, monkeypatch,
     """The write itself fails (after every check passed): exit 2, one line, the previous output intact."""
     from qlog.io import load
     from qlog.io.store import save_flight
-
     out = tmp_path / {"notch": "n.params", "view": "v.rrd", "fit": "m.json", "import": "x.qlog"}[cmd]
     args = {"notch": ["notch", tiny_log, "--vehicle", HOVER_VEHICLE, "--export", "px4", "-o", out],
             "view": ["view", tiny_log, "--vehicle", HOVER_VEHICLE, "-o", out],
@@ -301,12 +300,12 @@ def test_failed_write_keeps_the_existing_output(tiny_log, tmp_path, monkeypatch,
 
 
 def test_unexpected_exception_is_one_line_exit_3(monkeypatch, tmp_path):
-    import qlog.pipeline
+    import qlog.app.pipeline
 
     def boom(*args, **kwargs):
         raise RuntimeError("injected\nfailure")
 
-    monkeypatch.setattr(qlog.pipeline, "describe", boom)
+    monkeypatch.setattr(qlog.app.pipeline, "describe", boom)
     r = run("info", DRAG)
     assert r.exit_code == 3 and "Traceback" not in r.output
     expected = "qlog: internal error: RuntimeError: injected failure (rerun with --debug for the traceback)"
@@ -318,13 +317,13 @@ def test_unexpected_exception_is_one_line_exit_3(monkeypatch, tmp_path):
 
 
 def test_interrupt_and_closed_pipe_are_quiet(monkeypatch):
-    import qlog.pipeline
+    import qlog.app.pipeline
 
     for exc, code in ((KeyboardInterrupt, 130), (BrokenPipeError, 1)):
         def stop(*args, exc=exc, **kwargs):
             raise exc()
 
-        monkeypatch.setattr(qlog.pipeline, "describe", stop)
+        monkeypatch.setattr(qlog.app.pipeline, "describe", stop)
         r = run("info", DRAG)
         assert r.exit_code == code and r.stdout == "" and r.stderr == ""
 
@@ -332,7 +331,7 @@ def test_interrupt_and_closed_pipe_are_quiet(monkeypatch):
 def test_console_entry_point_exit_codes(hostile, tmp_path):
     """``python -m qlog`` (click standalone mode) exits with the codes the guard chooses."""
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    inject = ("import sys, qlog.pipeline as p\n"
+    inject = ("import sys, qlog.app.pipeline as p\n"
               "def boom(*a, **k): raise RuntimeError('injected')\n"
               "p.describe = boom\n"
               "from qlog.cli import main\nmain()\n")

@@ -8,15 +8,15 @@ import pytest
 from scipy.signal import butter, sosfiltfilt
 
 from qlog import rotations as rot
-from qlog.align import AlignmentError, summarize_alignment
+from qlog.app.summary import describe
 from qlog.errors import QlogError
 from qlog.flight import Flight, FlightMeta, Imu, Odometry
 from qlog.io import load
+from qlog.io.ros.writers import write_mcap, write_rosbag1
 from qlog.io.store import load_flight, save_flight
-from qlog.merge import merge_flights
 from qlog.sim import simulate
-from qlog.sim.ros_writers import write_mcap, write_rosbag1
-from qlog.summary import describe
+from qlog.sync.align import AlignmentError, summarize_alignment
+from qlog.sync.merge import merge_flights
 from qlog.timebase import unmap_time
 from qlog.units import GRAVITY_W_M_S2
 

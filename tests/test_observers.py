@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from qlog.observers import (
+from qlog.fit.observers import (
     ACCEL_GAINS,
     estimate_lag_s,
     replay_accel_observer,

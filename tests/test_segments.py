@@ -7,7 +7,7 @@ import pytest
 
 from qlog.errors import QlogError
 from qlog.flight import Flight, FlightMeta, Imu, Motors, Odometry, Thrust
-from qlog.segments import detect_segments, find_segments, select_segment, with_segments
+from qlog.io.segments import detect_segments, find_segments, select_segment, with_segments
 
 RATE_HZ = 50.0
 

@@ -5,7 +5,14 @@ nominal   rotor forces (2.7), mixer (2.9), predicted acceleration, specific forc
 targets   (owned by the fit workflow) learning targets built from the same model
 """
 
-from qlog.dynamics.nominal import lag_rotor_rpm, nominal_accel_w, nominal_ang_accel_b, nominal_specific_force_b, rotor_forces_n, thrust_torque
+from qlog.dynamics.nominal import (
+           lag_rotor_rpm,
+           nominal_accel_w,
+           nominal_ang_accel_b,
+           nominal_specific_force_b,
+           rotor_forces_n,
+           thrust_torque,
+)
 
 __all__ = ["lag_rotor_rpm", "nominal_accel_w", "nominal_ang_accel_b", "nominal_specific_force_b",
            "rotor_forces_n", "thrust_torque"]

@@ -16,12 +16,12 @@ import numpy as np
 from scipy.signal import butter, sosfilt, sosfiltfilt
 
 from qlog import rotations as rot
+from qlog.dynamics.nominal import lag_rotor_rpm, rotor_forces_n
 from qlog.errors import MissingDataError
 from qlog.flight import Flight, Stream, kind_of
 from qlog.signal.smoothing import resample
 from qlog.units import G0_M_S2
 from qlog.vehicle import Vehicle
-from qlog.dynamics.nominal import lag_rotor_rpm, rotor_forces_n
 
 # -- stream lookup -----------------------------------------------------------------------------------------
 

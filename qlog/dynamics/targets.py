@@ -39,14 +39,30 @@ from typing import Any
 import numpy as np
 
 from qlog import rotations as rot
+from qlog.dynamics.nominal import nominal_ang_accel_b, rotor_forces_n
+from qlog.dynamics.target_sources import (
+    ThrustSource,
+    attitude_at,
+    calibrate_hover,
+    find_stream,
+    hold_last,
+    in_air_mask,
+    lowpass,
+    missing_data,
+    notch_filter,
+    rotor_rpm,
+    savgol_window_s,
+    thrust_floor,
+    thrust_source,
+    to_grid,
+    white_noise_std,
+)
 from qlog.errors import MissingDataError
 from qlog.flight import Flight
 from qlog.models import FeatureSpec, build_inputs
 from qlog.signal.smoothing import resample, rts_smooth, savgol_derivative
 from qlog.units import GRAVITY_W_M_S2
 from qlog.vehicle import Vehicle
-from qlog.dynamics.nominal import nominal_ang_accel_b, rotor_forces_n
-from qlog.dynamics.target_sources import ThrustSource, attitude_at, calibrate_hover, find_stream, hold_last, in_air_mask, lowpass, missing_data, notch_filter, rotor_rpm, savgol_window_s, thrust_floor, thrust_source, to_grid, white_noise_std
 
 __all__ = ["ObserverInput", "Targets", "accel_targets", "angular_targets", "build_targets"]
 

@@ -37,11 +37,11 @@ from typing import Any
 
 import numpy as np
 
-from qlog import __version__
+from qlog._version import __version__
+from qlog.export import _c_source as src
 from qlog.models import BayesianLinearRegression, FeatureSpec, SparseSpectrumGP
 from qlog.models._base import check_is_fitted
 from qlog.models.incremental import IncrementalLeastSquares
-from qlog.export import _c_source as src
 
 NAME = "c"
 U32 = 2.0 ** -24

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from qlog import __version__
+from qlog._version import __version__
 from qlog.atomic import write_json_atomic
 from qlog.errors import FormatError, SchemaError
 from qlog.models import BayesianLinearRegression, FeatureSpec, SparseSpectrumGP

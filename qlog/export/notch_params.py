@@ -38,7 +38,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from qlog import __version__
+from qlog._version import __version__
 from qlog.atomic import write_text_atomic
 from qlog.signal import notch as _notch
 

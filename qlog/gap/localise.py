@@ -13,10 +13,10 @@ from typing import Any
 import numpy as np
 
 from qlog import rotations as rot
-from qlog.signal.smoothing import savgol_derivative
-from qlog.units import G0_M_S2
 from qlog.gap.model import GapModel
 from qlog.gap.residuals import lowpass
+from qlog.signal.smoothing import savgol_derivative
+from qlog.units import G0_M_S2
 
 __all__ = ["flight_conditions", "localise"]
 

@@ -33,9 +33,9 @@ from qlog.effects.imu import lever_arm_basis_b
 from qlog.effects.inertia import gyroscopic_basis_b, scaled_inertia
 from qlog.effects.rotor import lagged_bin_means, net_rotor_spin_rad_s, rotor_momentum_basis_b
 from qlog.effects.timing import at_delay
+from qlog.gap.residuals import Prepared, block_mean, lowpass
 from qlog.signal.smoothing import savgol_derivative
 from qlog.units import GRAVITY_W_M_S2
-from qlog.gap.residuals import Prepared, block_mean, lowpass
 
 __all__ = ["GapModel", "ParamLayout", "base_tau", "merge_effects"]
 

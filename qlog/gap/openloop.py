@@ -18,10 +18,10 @@ from qlog import rotations as rot
 from qlog.effects.drag import drag_accel_b
 from qlog.effects.inertia import scaled_inertia
 from qlog.effects.rotor import rotor_momentum_basis_b
-from qlog.signal.smoothing import savgol_derivative
-from qlog.units import DEG_PER_RAD, GRAVITY_W_M_S2
 from qlog.gap.model import GapModel
 from qlog.gap.residuals import lowpass
+from qlog.signal.smoothing import savgol_derivative
+from qlog.units import DEG_PER_RAD, GRAVITY_W_M_S2
 
 __all__ = ["open_loop_drift"]
 

@@ -43,7 +43,16 @@ from typing import Any
 import numpy as np
 
 from qlog.effects import EFFECTS
-from qlog.gap.fit import Fit, Identifiability, Problem, Split, _finite, blocked_split, fit_effects, identifiability
+from qlog.gap.fit import (
+    Fit,
+    Identifiability,
+    Problem,
+    Split,
+    _finite,
+    blocked_split,
+    fit_effects,
+    identifiability,
+)
 from qlog.gap.model import ParamLayout
 from qlog.gap.stats import heldout_gain
 

@@ -66,7 +66,6 @@ def ssgpr_fallback(inputs: dict[str, np.ndarray], errors: np.ndarray, train: np.
                    seed: int = 0, max_rows: int = 3000) -> dict[str, Any]:
     """Fit an SSGPR of the residual (Na, 3) on the measured inputs; held-out RMS before and after."""
     from qlog.models import SparseSpectrumGP
-
     names, cols = [], []
     for k, v in inputs.items():
         v2 = v[:, None] if v.ndim == 1 else v

@@ -12,7 +12,6 @@ import numpy as np
 from qlog.atomic import write_text_atomic
 from qlog.effects import EFFECTS
 from qlog.flight import Flight
-from qlog.vehicle import Vehicle, load_vehicle
 from qlog.gap.localise import flight_conditions, localise
 from qlog.gap.model import GapModel, base_tau, merge_effects
 from qlog.gap.openloop import open_loop_drift
@@ -20,6 +19,7 @@ from qlog.gap.report import EffectResult, GapReport
 from qlog.gap.residuals import CHANNELS, prepare_channels
 from qlog.gap.select import REL_ACCEPT, Z_ACCEPT, Fit, Problem, blocked_split, select_effects
 from qlog.gap.unexplained import ssgpr_fallback, whiteness
+from qlog.vehicle import Vehicle, load_vehicle
 
 __all__ = ["run_gap"]
 
@@ -183,8 +183,7 @@ def run_gap(flight: Flight, vehicle: Vehicle | str | Path, max_effects: int = 3,
     report = GapReport(effects_out, gap, unexplained, not_ident, None if fitted_path is None else str(fitted_path),
                        extra)
     if png and out_dir is not None:
-        from qlog.gap.png import write_gap_pngs
-
+        from qlog.viz.gap_png import write_gap_pngs
         extra["png"] = [str(p) for p in write_gap_pngs(Path(out_dir), prob, sel, ol_before, ol_after, ladder)]
     extra["runtime_s"] = time.perf_counter() - t_start
     extra["model_evaluations"] = model.evaluations

@@ -27,13 +27,13 @@ from qlog.vehicle import Vehicle, load_vehicle
 
 FORMATS: dict[str, str] = {
     "flight": "qlog.io.store",
-    "sdlog": "qlog.io.sdlog",
-    "ulog": "qlog.io.ulog",
-    "rosbag1": "qlog.io.rosbag",
-    "rosbag2": "qlog.io.rosbag2",
-    "mcap": "qlog.io.mcap",
-    "blackbox": "qlog.io.blackbox",
-    "dataflash": "qlog.io.dataflash",
+    "sdlog": "qlog.io.sdlog.reader",
+    "ulog": "qlog.io.px4.ulog",
+    "rosbag1": "qlog.io.ros.rosbag1",
+    "rosbag2": "qlog.io.ros.rosbag2",
+    "mcap": "qlog.io.ros.mcap",
+    "blackbox": "qlog.io.blackbox.reader",
+    "dataflash": "qlog.io.dataflash.reader",
 }
 """Format name -> module implementing detect/read. Checked in order; ``flight`` (a saved .qlog) first."""
 
@@ -169,7 +169,7 @@ def load(path: str | Path, vehicle: str | Path | Vehicle | None = None, gyro_sca
     if veh is not None and flight.meta.vehicle is None:
         flight = flight.with_meta(vehicle=veh.source or None)
     try:
-        from qlog.segments import select_segment, with_segments
+        from qlog.io.segments import select_segment, with_segments
     except ImportError:  # segment detection not available in this build
         return flight
     flight = with_segments(flight)

@@ -50,7 +50,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from qlog import __version__
+from qlog._version import __version__
 from qlog.errors import Issue, OutputError, SchemaError
 from qlog.flight import STREAM_TYPES, Flight, FlightMeta, Source, Stream, kind_of
 from qlog.jsonable import to_jsonable

@@ -201,7 +201,6 @@ class IncrementalSSGPR(IncrementalLeastSquares):
     def from_model(cls, model, window: int | None = None) -> IncrementalSSGPR:
         """Continue from a fitted :class:`~qlog.models.SparseSpectrumGP` (its posterior is the prior)."""
         from qlog.models._base import check_is_fitted
-
         check_is_fitted(model, "coef_", "IncrementalSSGPR.from_model")
         k = None if model.phi_t_y_.ndim == 1 else model.phi_t_y_.shape[1]
         return cls(model.omega_, model.sigma_f_, model.sigma_n_, model.x_mean_, k, window, model.L_,
@@ -249,7 +248,6 @@ class IncrementalSSGPR(IncrementalLeastSquares):
     def to_model(self):
         """A fitted :class:`~qlog.models.SparseSpectrumGP` holding the current state (for export)."""
         from qlog.models.ssgpr import SparseSpectrumGP
-
         m, d = self.omega.shape
         gp = SparseSpectrumGP(n_features=m, optimize=False)
         if self.length_scales is not None:

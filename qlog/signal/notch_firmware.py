@@ -2,7 +2,7 @@
 
 Each kernel takes the IMU samples x (N, C) and the motor frequencies as the firmware would see
 them at each IMU sample (N, M) in Hz (held between telemetry updates; stale handling is done by
-the caller in :mod:`qlog.signal.notch_replay`), and runs the firmware's notch bank with its own
+the caller in :mod:`qlog.vibration.notch_replay`), and runs the firmware's notch bank with its own
 update, clamping, fading, reset and pass-through rules, in the firmware's float32 arithmetic.
 
 Versions followed (read from the projects' sources):
@@ -225,7 +225,6 @@ def betaflight_rpm_bank(
     Returns y (N, C) float64.
     """
     from qlog.signal.fasttrig import _CONSTS32
-
     w = np.zeros(harmonics, np.float32)
     for i in range(harmonics):
         w[i] = min(max((weights_pct[i] if i < len(weights_pct) else 100) / 100.0, 0.0), 1.0)
@@ -356,7 +355,6 @@ def ardupilot_harmonic_bank(
     y : (N, C) float64.
     """
     from qlog.signal.notch import ardupilot_q
-
     if composite not in (1, 2, 3):
         raise ValueError(f"composite must be 1, 2 or 3, got {composite}")
     base = min(max(freq_hz, 0.52 * bandwidth_hz), 0.48 * fs_hz)

@@ -1,5 +1,5 @@
 """Evidence behind a rotor-frequency estimate: line detections, the alias and octave checks of
-the map search, and the quality report (:func:`qlog.signal.rotor_estimate.estimate_rotor_frequencies`).
+the map search, and the quality report (:func:`qlog.vibration.rotor_estimate.estimate_rotor_frequencies`).
 """
 
 from __future__ import annotations

@@ -84,12 +84,10 @@ class SimResult:
         truth = dict(self.truth)
         if format == "flight":
             from qlog.io.store import save_flight
-
             log = Path(save_flight(self.flight, out / "flight.qlog"))
             truth["log"] = {"format": "flight", "file": log.name}
         else:
-            from qlog.io.sdlog import write_sdlog
-
+            from qlog.io.sdlog.reader import write_sdlog
             log = out / "flight.bin"
             info = write_sdlog(log, self.flight.imu, self.flight.motors, self.vehicle.gyro_scale,
                                self.vehicle.accel_scale, t0_us=int(self.flight.meta.t0_ns) // 1000,

@@ -19,13 +19,20 @@ import numpy as np
 from qlog import rotations as rot
 from qlog.effects import validate_effect
 from qlog.flight import Flight, FlightMeta, Imu, Motors, Odometry, Reference
-from qlog.units import G0_M_S2
-from qlog.vehicle import Vehicle, load_vehicle
 from qlog.sim.control import Controller, Gains
 from qlog.sim.dynamics import Plant, truth_model
 from qlog.sim.result import SimResult, SimStates, default_vehicle
-from qlog.sim.sensors import NoiseLevels, add_odometry_noise, draw_vibration, interpolate_states, ou_process, rotor_angle
+from qlog.sim.sensors import (
+    NoiseLevels,
+    add_odometry_noise,
+    draw_vibration,
+    interpolate_states,
+    ou_process,
+    rotor_angle,
+)
 from qlog.sim.trajectories import SCENARIOS, Trajectory
+from qlog.units import G0_M_S2
+from qlog.vehicle import Vehicle, load_vehicle
 
 T0_NS = 4_200_000_000
 """Time since boot at t_s = 0 (the logger starts 4.2 s after power-up)."""

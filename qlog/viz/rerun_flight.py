@@ -28,7 +28,16 @@ from qlog.dynamics.nominal import thrust_torque
 from qlog.flight import Flight, Imu, kind_of
 from qlog.units import G0_M_S2
 from qlog.vehicle import Vehicle
-from qlog.viz.rerun_recording import AXIS_COLOURS, SERIES_COLOURS, Recording, colormap, decimate_index, new_recording, require_rows, rr
+from qlog.viz.rerun_recording import (
+    AXIS_COLOURS,
+    SERIES_COLOURS,
+    Recording,
+    colormap,
+    decimate_index,
+    new_recording,
+    require_rows,
+    rr,
+)
 
 XYZ = ("x", "y", "z")
 SERIES_FIELDS = {

@@ -26,7 +26,13 @@ from qlog.flight import Flight, Imu
 from qlog.vehicle import Vehicle, load_vehicle
 from qlog.viz.rerun_blueprint import make_blueprint
 from qlog.viz.rerun_flight import log_flight
-from qlog.viz.rerun_pipelines import log_gap, log_model_prediction, log_notch_responses, log_spectrogram, log_spectrogram_result
+from qlog.viz.rerun_pipelines import (
+    log_gap,
+    log_model_prediction,
+    log_notch_responses,
+    log_spectrogram,
+    log_spectrogram_result,
+)
 from qlog.viz.rerun_recording import PART_KINDS, Recording, new_recording, recording_id_for, rr
 
 VIEWER_PORT = 9876

@@ -98,9 +98,8 @@ def log_spectrogram(rec: Recording, f_hz: np.ndarray, t_s: np.ndarray, psd_db: n
 
 def log_spectrogram_result(rec: Recording, result: Any, axes: Sequence[str] | None = None,
                            prefix: str = "spectrogram") -> Recording:
-    """Log every axis (or ``axes``) of a :class:`qlog.signal.spectrogram.SpectrogramResult`, lines included."""
+    """Log every axis (or ``axes``) of a :class:`qlog.vibration.spectrogram.SpectrogramResult`, lines included."""
     from qlog.signal.spectrum import to_db
-
     spec, lines = result.spectrogram, result.lines
     for a, axis in enumerate(result.axes):
         if axes is not None and axis not in axes:

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from qlog.atomic import write_bytes_atomic
-from qlog.signal.spectrogram import SpectrogramResult
 from qlog.signal.spectrum import to_db
+from qlog.vibration.spectrogram import SpectrogramResult
 
 MOTOR_COLOURS = ("#00e5ff", "#ff4fd8", "#b6ff3b", "#ffb000", "#ff3b3b", "#8f7dff", "#ffffff", "#3bff9d")
 DYNAMIC_RANGE_DB = 60.0
@@ -40,7 +40,7 @@ def write_spectrogram_png(result: SpectrogramResult, path: str | os.PathLike,
 
     Parameters
     ----------
-    result : from :func:`qlog.signal.spectrogram.compute_spectrogram`
+    result : from :func:`qlog.vibration.spectrogram.compute_spectrogram`
     path : output .png
     axes : subset of ``result.axes`` (default all)
     f_max_hz : top of the frequency axis (default fs/2)

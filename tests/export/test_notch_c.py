@@ -34,7 +34,6 @@ RTOL_RMS = 2e-4
 @pytest.fixture(scope="module")
 def flight_data():
     from qlog.sim import simulate
-
     f = simulate("figure8", duration_s=5, seed=0).flight
     imu, mot = f.streams["imu"], f.streams["motors"]
     assert np.array_equal(imu.t_s, mot.t_s)

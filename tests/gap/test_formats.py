@@ -79,9 +79,9 @@ def test_saved_flight_json_shape_fitted_vehicle_and_pngs(tmp_path):
 
 
 def test_mcap_with_odometry(tmp_path):
-    ros_writers = pytest.importorskip("qlog.sim.ros_writers")
+    ros_writers = pytest.importorskip("qlog.io.ros.writers")
     if not hasattr(ros_writers, "write_mcap"):
-        pytest.skip("qlog.sim.ros_writers.write_mcap not available")
+        pytest.skip("qlog.io.ros.writers.write_mcap not available")
     res = sim("drag")
     path = tmp_path / "flight.mcap"
     ros_writers.write_mcap(res.flight, path)

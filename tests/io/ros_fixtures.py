@@ -10,7 +10,7 @@ import numpy as np
 
 from qlog import rotations as rot
 from qlog.flight import Flight, FlightMeta, Imu, Motors, Odometry
-from qlog.sim.ros_writers import write_mcap, write_rosbag1, write_rosbag2
+from qlog.io.ros.writers import write_mcap, write_rosbag1, write_rosbag2
 
 T0_NS = 1_700_000_000_123_456_789
 

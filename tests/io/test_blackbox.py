@@ -10,9 +10,9 @@ from hypothesis import strategies as st
 from qlog.errors import FormatError, QlogError
 from qlog.flight import Flight
 from qlog.io import ImportOptions, detect, load
-from qlog.io import blackbox as bb
-from qlog.io import blackbox_decode as dec
-from qlog.io import blackbox_header as bh
+from qlog.io.blackbox import decode as dec
+from qlog.io.blackbox import header as bh
+from qlog.io.blackbox import reader as bb
 
 BF = "betaflight/"
 BF420 = BF + "bf420_kakutef7_AR8_1khz_LOG00037.BFL"

@@ -11,7 +11,7 @@ from qlog import rotations as rot
 from qlog.errors import FormatError, QlogError
 from qlog.flight import Flight
 from qlog.io import ImportOptions, detect, load
-from qlog.io import dataflash as df
+from qlog.io.dataflash import reader as df
 
 AP = "ardupilot/"
 INDOOR = AP + "arducopter368_pixhawk1_quad_indoor_beacons_dataflash-sample-3.bin"

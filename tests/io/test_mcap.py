@@ -14,14 +14,13 @@ from ros_fixtures import assert_matches, small_flight
 
 from qlog.errors import FormatError
 from qlog.io import ImportOptions, detect, load
-from qlog.io import mcap as qmcap
-from qlog.io.ros_msgs import base_typestore
-from qlog.sim.ros_writers import write_mcap
+from qlog.io.ros import mcap as qmcap
+from qlog.io.ros.msgs import base_typestore
+from qlog.io.ros.writers import write_mcap
 
 
 def test_mcap_equals_simulator_truth(tmp_path: Path) -> None:
     from qlog.sim import simulate
-
     truth = simulate("figure8", duration_s=5, seed=1).flight
     p = write_mcap(truth, tmp_path / "sim.mcap")
     assert qmcap.detect(p)
@@ -146,8 +145,7 @@ def test_unchunked_and_ros1_encoded_mcap(tmp_path: Path) -> None:
 
     truth = small_flight()
     ts1 = base_typestore("noetic")
-    from qlog.sim.ros_writers import messages
-
+    from qlog.io.ros.writers import messages
     p = tmp_path / "ros1.mcap"
     with open(p, "wb") as fh:
         w = Writer(fh, use_chunking=False)
@@ -296,7 +294,6 @@ def test_real_rosbag2_mcap_storage_file_reads_as_plain_mcap(real) -> None:
     p = real("mcap/rosbag2_cdr_test_mcap/cdr_test_0.mcap")
     assert detect(p) == "mcap"
     from qlog.errors import MissingDataError
-
     with pytest.raises(MissingDataError, match="nothing to import") as e:
         load(p)
     assert "/test_topic (test_msgs/msg/BasicTypes)" in str(e.value) and "/array_topic" in str(e.value)

@@ -15,7 +15,7 @@ from test_blackbox import _signals, write_blackbox
 
 from qlog.errors import QlogError
 from qlog.io import ImportOptions
-from qlog.io import blackbox as bb
+from qlog.io.blackbox import reader as bb
 
 
 def _clean() -> bytes:

@@ -14,7 +14,7 @@ from mutations import corpus
 
 from qlog.errors import QlogError
 from qlog.io import ImportOptions
-from qlog.io import dataflash as df
+from qlog.io.dataflash import reader as df
 
 HEAD = b"\xa3\x95"
 

@@ -24,7 +24,7 @@ from ros_fixtures import small_flight
 from qlog.errors import QlogError
 from qlog.flight import Flight
 from qlog.io import load
-from qlog.sim.ros_writers import write_mcap, write_rosbag1, write_rosbag2
+from qlog.io.ros.writers import write_mcap, write_rosbag1, write_rosbag2
 
 PER_KIND = 8
 NAMES = [f"{kind}-{seed}" for kind in KINDS for seed in range(PER_KIND)]

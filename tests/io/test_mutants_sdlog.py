@@ -15,7 +15,7 @@ from mutations import corpus
 from test_sdlog_corruption import HEADER, OPTS, _records, boundaries, make_log, untouched
 
 from qlog.errors import QlogError
-from qlog.io import sdlog
+from qlog.io.sdlog import reader as sdlog
 
 
 def _clean() -> bytes:

@@ -19,7 +19,7 @@ from qlog import rotations as rot
 from qlog.errors import QlogError
 from qlog.flight import Battery, Flight, FlightMeta, Imu, Motors, Odometry, Thrust
 from qlog.io import load
-from qlog.sim.ulog_writer import write_ulog
+from qlog.io.px4.writer import write_ulog
 
 STATUS = {"complete", "truncated", "malformed"}
 

@@ -38,7 +38,7 @@ except OSError:
 import qlog
 assert qlog.__file__.startswith(site), qlog.__file__
 from qlog.signal import fasttrig, notch_firmware  # notch_kernel, bf_replay: the same, plus 3 s of scipy
-from qlog.io import blackbox_decode
+from qlog.io.blackbox import decode as blackbox_decode
 assert blackbox_decode._jit() is not None
 print("sin", fasttrig.sin_approx_f64(0.5))
 from numba.core.errors import NumbaDeprecationWarning, NumbaPerformanceWarning
@@ -118,4 +118,4 @@ def test_every_kernel_module_uses_qlogs_njit():
         if "numba.njit(" in text and f.name != "_numba_cache.py":
             offenders.append(f.name)
     assert offenders == []
-    assert "from .._numba_cache import njit" in (ROOT / "qlog" / "signal" / "bf_replay.py").read_text()
+    assert "from qlog._numba_cache import njit" in (ROOT / "qlog" / "vibration" / "bf_replay.py").read_text()

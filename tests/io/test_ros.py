@@ -1,4 +1,4 @@
-"""qlog.io.cdr_fast (vectorised decode == rosbags' deserializer), qlog.io.ros converters and derivation."""
+"""qlog.io.ros.cdr (vectorised decode == rosbags' deserializer), qlog.io.ros.convert converters and derivation."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from rosbags.typesys import Stores, get_typestore
 from qlog import rotations as rot
 from qlog.errors import MissingDataError
 from qlog.flight import Flight, FlightMeta, Imu
-from qlog.io.cdr_fast import RawBatch, Strings, decode
-from qlog.io.ros import CONVERTERS, derive_motion, field_paths, is_frd, is_ned, local_derivative
-from qlog.io.ros_msgs import base_typestore
+from qlog.io.ros.cdr import RawBatch, Strings, decode
+from qlog.io.ros.convert import CONVERTERS, derive_motion, field_paths, is_frd, is_ned, local_derivative
+from qlog.io.ros.msgs import base_typestore
 from qlog.require import require_stream
 
 RNG = np.random.default_rng(7)

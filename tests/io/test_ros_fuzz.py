@@ -17,7 +17,7 @@ from ros_fixtures import small_flight
 from qlog.errors import QlogError
 from qlog.flight import Flight
 from qlog.io import load
-from qlog.sim.ros_writers import write_mcap, write_rosbag1, write_rosbag2
+from qlog.io.ros.writers import write_mcap, write_rosbag1, write_rosbag2
 
 FUZZ = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 STATUS = {"complete", "truncated", "malformed"}

@@ -13,7 +13,7 @@ from qlog import rotations as rot
 from qlog.cli import main
 from qlog.errors import MissingDataError
 from qlog.io import load
-from qlog.sim.ros_writers import odometry_message, tf_message, transform_stamped, write_messages
+from qlog.io.ros.writers import odometry_message, tf_message, transform_stamped, write_messages
 
 T0 = 1_700_000_000_000_000_000
 NAME = {"rosbag1": "f.bag", "rosbag2": "b2", "rosbag2-mcap": "b2m", "mcap": "f.mcap"}
@@ -229,7 +229,6 @@ def test_damaged_tf_files_give_a_flight_or_one_line_error(tmp_path: Path) -> Non
     from mutations import corpus
 
     from qlog.errors import QlogError
-
     data = _write(tmp_path, "mcap", _mixed_counts(False)).read_bytes()
     outcomes = set()
     for m in corpus(data, per_kind=3):

@@ -15,14 +15,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ros_fixtures import assert_matches, small_flight
 
 from qlog.errors import FormatError, MissingDataError, QlogError
-from qlog.io import ImportOptions, detect, load, rosbag, rosbag2
-from qlog.sim.ros_writers import write_rosbag1, write_rosbag2
+from qlog.io import ImportOptions, detect, load
+from qlog.io.ros import rosbag1 as rosbag
+from qlog.io.ros import rosbag2
+from qlog.io.ros.writers import write_rosbag1, write_rosbag2
 
 
 @pytest.fixture(scope="module")
 def sim():
     from qlog.sim import simulate
-
     return simulate("figure8", duration_s=5, seed=1)
 
 
@@ -72,7 +73,6 @@ def test_rosbag1_mocap_pose_gives_derived_velocity(tmp_path: Path) -> None:
 
 def _body_rates(t, q):
     from qlog import rotations as rot
-
     dq = rot.multiply(rot.conjugate(q[:-1]), q[1:])
     w = rot.log(dq) / np.diff(t)[:, None]
     mid = 0.5 * (w[1:] + w[:-1])
@@ -164,9 +164,8 @@ def test_rosbag2_bare_db3_and_missing_storage(tmp_path: Path) -> None:
 def test_rosbag2_with_message_compression_reads_through_rosbags(tmp_path: Path) -> None:
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, Writer
 
-    from qlog.io.ros_msgs import base_typestore
-    from qlog.sim.ros_writers import messages
-
+    from qlog.io.ros.msgs import base_typestore
+    from qlog.io.ros.writers import messages
     truth = small_flight()
     ts = base_typestore("humble")
     p = tmp_path / "zbag"
@@ -452,7 +451,6 @@ def test_real_rosbag2_sqlite_without_definitions(real) -> None:
 
 def test_real_rosbag2_cdr_test_has_no_mappable_topic(real) -> None:
     from qlog.errors import MissingDataError
-
     for rel in ("rosbag2/rosbag2_cdr_test_sqlite3", "mcap/rosbag2_cdr_test_mcap"):
         p = real(rel)
         assert detect(p) == "rosbag2"
@@ -473,6 +471,5 @@ def test_real_rosbag2_copy_is_detected_by_content(real, tmp_path: Path) -> None:
     assert detect(dst) == "rosbag2"
     assert detect(dst / "storage") == "rosbag2"
     from qlog.errors import MissingDataError
-
     with pytest.raises(MissingDataError, match="/test_topic"):  # read as a bag: its topics are listed
         load(dst)

@@ -129,8 +129,7 @@ def test_missing_stream_error_lists_topics(tmp_path: Path, fmt: str) -> None:
 def test_file_without_mappable_topics_is_an_error_listing_them(tmp_path: Path) -> None:
     from rosbags.rosbag2 import Writer
 
-    from qlog.io.ros_msgs import base_typestore
-
+    from qlog.io.ros.msgs import base_typestore
     ts = base_typestore("humble")
     F = ts.types["std_msgs/msg/Float64"]
     p = tmp_path / "floats"
@@ -148,8 +147,7 @@ def test_file_without_mappable_topics_is_an_error_listing_them(tmp_path: Path) -
 def test_std_array_only_through_an_explicit_mapping(tmp_path: Path) -> None:
     from rosbags.rosbag2 import Writer
 
-    from qlog.io.ros_msgs import base_typestore
-
+    from qlog.io.ros.msgs import base_typestore
     ts = base_typestore("humble")
     A = ts.types["std_msgs/msg/Float32MultiArray"]
     L = ts.types["std_msgs/msg/MultiArrayLayout"]
@@ -187,8 +185,7 @@ def test_px4_topics(tmp_path: Path) -> None:
     from mcap.writer import Writer
 
     from qlog import rotations as rot
-    from qlog.io.ros_msgs import base_typestore
-
+    from qlog.io.ros.msgs import base_typestore
     ts = base_typestore("humble")
     T = ts.types
     p = tmp_path / "px4.mcap"

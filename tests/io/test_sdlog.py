@@ -11,8 +11,9 @@ import pytest
 import qlog
 from qlog.errors import FormatError, QlogError, SchemaError
 from qlog.flight import Imu, Motors
-from qlog.io import ImportOptions, sdlog, sha256_of
-from qlog.io.sdlog_layout import load_record_schema
+from qlog.io import ImportOptions, sha256_of
+from qlog.io.sdlog import reader as sdlog
+from qlog.io.sdlog.layout import load_record_schema
 from qlog.schema import load_schema
 from qlog.vehicle import vehicle_from_dict
 
@@ -107,7 +108,7 @@ def test_meta_report_and_provenance(tmp_path):
     f = sdlog.read(p, opts())
     (src,) = f.meta.sources
     assert (src.sha256, src.format, src.importer, src.importer_version) == \
-        (sha256_of(p), "sdlog", "qlog.io.sdlog", qlog.__version__)
+        (sha256_of(p), "sdlog", "qlog.io.sdlog.reader", qlog.__version__)
     assert f.meta.clock == "firmware time since boot"
     rep = f.meta.report
     assert rep["time_source"] == "record timestamps (type 1 imu); type 2 takes the preceding type 1's time"

@@ -1,6 +1,6 @@
 """SD-log corruption: losses are reported, untouched records recovered, the vectorised scan equals the rule.
 
-``reference_scan`` is the documented rule (qlog.io.sdlog_scan) written as the
+``reference_scan`` is the documented rule (qlog.io.sdlog.scan) written as the
 obvious per-record loop; the vectorised scanner must agree with it exactly.
 """
 
@@ -13,10 +13,11 @@ from hypothesis import strategies as st
 
 from qlog.errors import QlogError
 from qlog.flight import Imu, Motors
-from qlog.io import ImportOptions, sdlog
-from qlog.io.sdlog_buffer import padding
-from qlog.io.sdlog_layout import load_record_schema
-from qlog.io.sdlog_scan import ScanState, margin, scan_chunk
+from qlog.io import ImportOptions
+from qlog.io.sdlog import reader as sdlog
+from qlog.io.sdlog.buffer import padding
+from qlog.io.sdlog.layout import load_record_schema
+from qlog.io.sdlog.scan import ScanState, margin, scan_chunk
 
 GYRO, ACCEL = 1.0652644e-3, 4.7884e-3
 OPTS = ImportOptions(gyro_scale=GYRO, accel_scale=ACCEL)
@@ -47,7 +48,7 @@ def boundaries(data: bytes, layout=PACKED) -> list[tuple[int, int, int]]:
 
 
 def reference_scan(data: bytes, lay) -> tuple[list[int], list[tuple[int, int]], int]:
-    """The rule of qlog.io.sdlog_scan, record by record: accepted offsets, lost ranges, truncated tail."""
+    """The rule of qlog.io.sdlog.scan, record by record: accepted offsets, lost ranges, truncated tail."""
     n, c = len(data), lay.checks
 
     def rec(p):
@@ -179,7 +180,7 @@ def reference_streams(data: bytes, acc: list[int], lay=PACKED) -> dict[str, np.n
 
 
 def vector_scan(data: bytes, lay, chunk: int) -> tuple[list[int], list[tuple[int, int]], int]:
-    """The library's scan over ``data`` in chunks of ``chunk`` bytes (as qlog.io.sdlog.scan_file does)."""
+    """The library's scan over ``data`` in chunks of ``chunk`` bytes (as qlog.io.sdlog.reader.scan_file does)."""
     state, acc, lost, tail = ScanState(), [], [], 0
     buf = np.empty(chunk + margin(lay) + padding(lay), dtype=np.uint8)
     base = have = 0

@@ -35,7 +35,7 @@ def full_flight(n=50, rotors=4):
         "reference": Reference(t, pos_w_m=v3(), vel_w_m_s=v3(), accel_w_m_s2=v3(), yaw_rad=rng.normal(size=n)),
     }
     meta = FlightMeta(t0_ns=1_234_567_890_123, clock="unix", name="f",
-                      sources=(Source("a.bin", "ab" * 32, "sdlog", "qlog.io.sdlog", "0.1.0"),),
+                      sources=(Source("a.bin", "ab" * 32, "sdlog", "qlog.io.sdlog.reader", "0.1.0"),),
                       report={"status": "complete", "streams": {}}, issues=(Issue("gap", "a gap", "imu"),),
                       params={"IMU_GYRO_DNF_EN": 1, "name": "x"}, segments=((0.0, 1.0),))
     return Flight(meta, streams)
@@ -85,7 +85,6 @@ def test_overwrite_is_atomic_and_leaves_no_temp(tmp_path):
 def test_interrupted_save_does_not_load(tmp_path, monkeypatch):
     f = full_flight()
     from qlog.io import store
-
     def boom(*a, **k):
         raise KeyboardInterrupt
 
@@ -128,7 +127,6 @@ def test_foreign_columns_rejected(tmp_path):
     import pyarrow.parquet as pq
 
     from qlog.io.store import _sha256
-
     save_flight(full_flight(), tmp_path / "x.qlog")
     d = tmp_path / "x.qlog"
     t = pq.read_table(d / "battery.parquet").append_column("warp", pa.array(np.zeros(50)))

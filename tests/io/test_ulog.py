@@ -15,9 +15,9 @@ from qlog import rotations as rot
 from qlog.errors import FormatError, MissingDataError, QlogError
 from qlog.flight import Battery, Flight, FlightMeta, Imu, Motors, Odometry, Thrust
 from qlog.io import ImportOptions, detect, load
-from qlog.io import ulog as ulog_io
+from qlog.io.px4 import ulog as ulog_io
+from qlog.io.px4.writer import write_ulog
 from qlog.io.store import load_flight, save_flight
-from qlog.sim.ulog_writer import write_ulog
 
 T0_NS = 5_000_000_000_000  # 5000 s since boot
 
@@ -532,8 +532,7 @@ def test_sensor_combined_accel_gap_drops_gyro_rows(tmp_path):
 
 def test_format_sizes_refuse_what_pyulog_cannot_decode():
     """Formats pyulog would fail on (or recurse forever in) make their topic undecodable instead."""
-    from qlog.io.ulog_frame import format_sizes
-
+    from qlog.io.px4.frame import format_sizes
     ts = ("uint64_t", 0, "timestamp")
     assert format_sizes({"a": [ts, ("float", 0, "x"), ("float", 0, "x")]}, "a") == "its format repeats a field name"
     assert "cycle" in format_sizes({"a": [ts, ("a", 0, "y")]}, "a")

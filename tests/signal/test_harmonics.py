@@ -9,7 +9,7 @@ from qlog.flight import Flight, FlightMeta, Imu, Motors
 from qlog.signal.harmonic_scores import THRESHOLD_DB
 from qlog.signal.harmonics import fold_frequency, frame_average, harmonic_lines
 from qlog.signal.rpm_scale import check_rpm_scale, name_ratio
-from qlog.signal.spectrogram import compute_spectrogram, spectrogram_report
+from qlog.vibration.spectrogram import compute_spectrogram, spectrogram_report
 
 FS = 2000.0
 DENSITY = 1e-3  # rad/s/sqrt(Hz)

@@ -10,8 +10,8 @@ import pytest
 
 from qlog.errors import MissingDataError
 from qlog.flight import Motors
-from qlog.signal.notch_eval import AXES, notch_analysis, notch_report
 from qlog.sim import simulate
+from qlog.vibration.notch_eval import AXES, notch_analysis, notch_report
 
 
 @pytest.fixture(scope="module")
@@ -163,7 +163,6 @@ def test_errors(figure8):
 
 def test_real_px4_sitl_ulog(real):
     from qlog.io import load
-
     fl = load(real("ulog/px4_sitl_quad_flight_sample_px4_events.ulg"))
     an = notch_analysis(fl, optimize=True)
     rep = an.report

@@ -8,8 +8,8 @@ from scipy import signal
 
 from qlog.flight import Imu, Motors
 from qlog.signal.notch_firmware import ardupilot_harmonic_bank, betaflight_rpm_bank, px4_dnf_bank
-from qlog.signal.notch_onboard import replay_onboard_gyro
-from qlog.signal.notch_replay import detect_stale, firmware_settings_like, ideal_rpm, replay_firmware
+from qlog.vibration.notch_onboard import replay_onboard_gyro
+from qlog.vibration.notch_replay import detect_stale, firmware_settings_like, ideal_rpm, replay_firmware
 
 FS = 2000.0
 T = np.arange(int(3 * FS)) / FS

@@ -17,11 +17,11 @@ import pytest
 
 import qlog.io
 from qlog.errors import MissingDataError
-from qlog.signal.bf_replay import replay_betaflight_gyro
-from qlog.signal.notch_eval import notch_report
-from qlog.signal.rotor_estimate import estimate_rotor_frequencies, with_estimated_motors
-from qlog.signal.spectrogram import spectrogram_report
 from qlog.signal.spectrum import contiguous_runs, welch_psd
+from qlog.vibration.bf_replay import replay_betaflight_gyro
+from qlog.vibration.notch_eval import notch_report
+from qlog.vibration.rotor_estimate import estimate_rotor_frequencies, with_estimated_motors
+from qlog.vibration.spectrogram import spectrogram_report
 
 BF420 = "betaflight/bf420_kakutef7_AR8_1khz_LOG00037.BFL"
 BF428 = "betaflight/bf428_aikonf7_Gecko_500hz_btfl_002.bbl"

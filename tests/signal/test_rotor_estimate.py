@@ -18,11 +18,11 @@ import pytest
 from qlog.errors import MissingDataError
 from qlog.flight import Battery, Imu, Motors
 from qlog.signal.harmonics import frame_average
-from qlog.signal.notch_eval import notch_report
-from qlog.signal.rotor_estimate import estimate_rotor_frequencies, with_estimated_motors
 from qlog.signal.rotor_map import CommandFrequencyMap, fit_command_map, map_degree
-from qlog.signal.spectrogram import spectrogram_report
 from qlog.sim import simulate
+from qlog.vibration.notch_eval import notch_report
+from qlog.vibration.rotor_estimate import estimate_rotor_frequencies, with_estimated_motors
+from qlog.vibration.spectrogram import spectrogram_report
 
 V_REF = 16.0
 

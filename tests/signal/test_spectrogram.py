@@ -12,9 +12,9 @@ from qlog.errors import MissingDataError
 from qlog.flight import Imu, Motors
 from qlog.signal.harmonic_scores import THRESHOLD_DB
 from qlog.signal.harmonics import fold_frequency
-from qlog.signal.spectrogram import compute_spectrogram, spectrogram_report
 from qlog.sim import simulate
 from qlog.sim.sensors import Vibration, rotor_angle
+from qlog.vibration.spectrogram import compute_spectrogram, spectrogram_report
 
 
 def harmonic_power(res, axis: str) -> np.ndarray:

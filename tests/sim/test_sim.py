@@ -313,7 +313,6 @@ def test_bad_arguments():
 def test_save_flight_round_trips(tmp_path, fig8):
     from qlog.io.store import load_flight
     from qlog.vehicle import load_vehicle
-
     written = fig8.save(tmp_path / "out", format="flight")
     assert [p.name for p in written] == ["flight.qlog", "vehicle.toml", "truth.json"]
     back = load_flight(tmp_path / "out" / "flight.qlog")
@@ -328,8 +327,8 @@ def test_save_flight_round_trips(tmp_path, fig8):
 
 
 def test_save_sdlog(tmp_path):
-    """Needs qlog.io.sdlog.write_sdlog (another module); skipped until it exists."""
-    pytest.importorskip("qlog.io.sdlog")
+    """Needs qlog.io.sdlog.reader.write_sdlog (another module); skipped until it exists."""
+    pytest.importorskip("qlog.io.sdlog.reader")
     import qlog
 
     res = simulate("hover", duration_s=2.0, seed=0)

@@ -76,7 +76,6 @@ class Rrd:
 @pytest.fixture(scope="module")
 def sim():
     from qlog.sim import simulate
-
     return simulate("figure8", duration_s=5, seed=0)
 
 
@@ -208,8 +207,7 @@ def test_pipeline_parts_round_trip(tmp_path):
 
 
 def test_spectrogram_result_of_a_flight(sim, tmp_path):
-    from qlog.signal.spectrogram import compute_spectrogram
-
+    from qlog.vibration.spectrogram import compute_spectrogram
     result = compute_spectrogram(sim.flight, axes=("gyro_x", "accel_z"))
     rec = log_spectrogram_result(new_recording(sim.flight), result)
     write_recording(tmp_path / "s.rrd", rec)

@@ -7,7 +7,7 @@ import pytest
 from PIL import Image
 
 from qlog.flight import Flight, FlightMeta, Imu, Motors
-from qlog.signal.spectrogram import compute_spectrogram
+from qlog.vibration.spectrogram import compute_spectrogram
 from qlog.viz.spectrogram_png import MOTOR_COLOURS, write_spectrogram_png
 
 FS = 500.0

@@ -1,0 +1,1 @@
+"""qlog.io.sdlog."""
