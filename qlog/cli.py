@@ -13,6 +13,7 @@ import json
 import math
 import os
 import sys
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,13 @@ class _Group(click.Group):
         return super().parse_args(ctx, args)
 
     def invoke(self, ctx: click.Context) -> Any:
+        with warnings.catch_warnings():
+            if not _debug_requested(ctx):
+                # numpy/scipy/numba RuntimeWarnings are not a user's message; --debug shows them
+                warnings.simplefilter("ignore")
+            return self._invoke_guarded(ctx)
+
+    def _invoke_guarded(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):

@@ -65,10 +65,13 @@ def calibration(y: np.ndarray, mean: np.ndarray, std: np.ndarray) -> dict[str, A
     y, mean, std = (np.asarray(a, dtype=float) for a in (y, mean, std))
     if y.shape[0] == 0:
         return {"n": 0}
-    z = (y - mean) / np.maximum(std, 1e-300)
+    # a model that is certain (std ~ 0) of a wrong mean has an infinite msse: reported as None, not a warning
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        z = (y - mean) / np.maximum(std, 1e-300)
+        msse = np.mean(z * z, axis=0)
     return {"n": int(y.shape[0]), "within_1sigma": _axes(np.mean(np.abs(z) <= 1, axis=0)),
             "within_2sigma": _axes(np.mean(np.abs(z) <= 2, axis=0)),
-            "expected_within": list(EXPECTED_WITHIN), "msse": _axes(np.mean(z * z, axis=0)),
+            "expected_within": list(EXPECTED_WITHIN), "msse": _axes(msse),
             "mean_std": _axes(np.mean(std, axis=0)), "rms_error": rms(y - mean)}
 
 

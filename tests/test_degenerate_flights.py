@@ -114,6 +114,11 @@ def test_short_flights_are_one_line_for_every_analysis(flights, name):
         one_line(run(cmd, flights[name], "--vehicle", VEHICLE), 1)
 
 
+def test_gap_on_one_sample_says_too_few_samples_not_no_rotor_speeds(flights):
+    line = one_line(run("gap", flights["one_sample"], "--vehicle", VEHICLE), 1)
+    assert "1 samples" in line and "needs rotor speeds" not in line, line
+
+
 @pytest.mark.parametrize("name", sorted(["zero", "constant", "one_sample"]))
 def test_info_and_view_read_any_valid_flight(flights, tmp_path, name):
     r = run("info", flights[name])

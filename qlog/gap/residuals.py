@@ -268,8 +268,11 @@ def prepare_channels(flight: Flight, vehicle: Vehicle, tau0_s: float, work_hz: f
         No rotor speeds, or neither IMU nor odometry, or too little overlap.
     """
     motors: Motors | None = flight.motors
-    if motors is None or motors.rpm is None or len(motors) < 4:
+    if motors is None or motors.rpm is None:
         raise MissingDataError("qlog gap needs rotor speeds (a motors stream with rpm): the model's input")
+    if len(motors) < 4:
+        raise MissingDataError(f"the motors stream has {len(motors)} samples; qlog gap needs >= 4 rotor-speed "
+                               "samples (and >= 10 IMU or odometry samples) to fit")
     if motors.n_rotors != vehicle.n_rotors:
         raise MissingDataError(f"the motors stream has {motors.n_rotors} rotors, the vehicle file {vehicle.n_rotors}")
     imu: Imu | None = flight.imu
