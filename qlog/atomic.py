@@ -122,3 +122,40 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
 def write_json_atomic(path: str | os.PathLike, obj: Any, indent: int | None = 1, default=None) -> Path:
     """Write ``obj`` as strict JSON (no NaN) to ``path`` atomically."""
     return write_text_atomic(path, json.dumps(obj, indent=indent, allow_nan=False, default=default) + "\n")
+
+
+def write_files_atomic(folder: str | os.PathLike, files: dict[str, str | bytes]) -> list[Path]:
+    """Write several files into ``folder`` so that a failure leaves every existing one as it was.
+
+    All contents are first written and fsynced to temporary files beside their destinations; only then
+    are they renamed in, one ``os.replace`` each. Other files in ``folder`` are left alone.
+
+    Raises
+    ------
+    OutputError
+        The OS refused a write; no destination changed and no temporary file is left.
+    """
+    out = Path(folder)
+    staged: list[tuple[str, Path]] = []
+    with output_errors(out):
+        out.mkdir(parents=True, exist_ok=True)
+        umask = os.umask(0)
+        os.umask(umask)
+        try:
+            for name, content in files.items():
+                data = content.encode("utf-8") if isinstance(content, str) else content
+                fd, tmp = tempfile.mkstemp(prefix=f".{name[:200]}.", suffix=".tmp", dir=out)
+                staged.append((tmp, out / name))
+                with os.fdopen(fd, "wb") as fh:
+                    fh.write(data)
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                os.chmod(tmp, 0o666 & ~umask)
+            for tmp, dest in staged:
+                with output_errors(dest):
+                    os.replace(tmp, dest)
+        except BaseException:
+            for tmp, _ in staged:
+                Path(tmp).unlink(missing_ok=True)
+            raise
+    return [dest for _, dest in staged]

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from ..atomic import write_files_atomic
 from ..models import BayesianLinearRegression, FeatureSpec, SparseSpectrumGP
 from ..models._base import check_is_fitted
 from ..models.incremental import IncrementalLeastSquares
@@ -271,16 +272,10 @@ def export_c(model: Any, out_dir: str | Path, prefix: str = "qlog_model", *, spe
 
     c_text = fill(src.COMMON.replace("@MODEL_DATA@", body))
     golden = _golden(mdl, prefix.upper(), n_golden, n_updates, seed)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    files = {f"{prefix}.h": fill(src.HEADER), f"{prefix}.c": c_text, f"{prefix}_golden.h": golden,
-             f"{prefix}_test.c": fill(src.TEST)}
-    paths = []
-    for name, text in files.items():
-        p = out / name
-        p.write_text(text, encoding="utf-8")
-        paths.append(p)
-    return paths
+    files: dict[str, str | bytes] = {f"{prefix}.h": fill(src.HEADER), f"{prefix}.c": c_text,
+                                     f"{prefix}_golden.h": golden, f"{prefix}_test.c": fill(src.TEST)}
+    # all four staged before any is renamed in: a failed export leaves an existing folder's files as they were
+    return write_files_atomic(out_dir, files)
 
 
 def golden_inputs(model: Any, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
