@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from ..atomic import write_text_atomic
+from ..atomic import output_errors, write_text_atomic
 from ..effects import EFFECTS
 from ..flight import Flight
 from ..vehicle import Vehicle, load_vehicle
@@ -145,7 +145,8 @@ def run_gap(flight: Flight, vehicle: Vehicle | str | Path, max_effects: int = 3,
     fitted_vehicle = dataclasses.replace(veh, effects=fitted_full)
     if out_dir is not None:
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        with output_errors(out):
+            out.mkdir(parents=True, exist_ok=True)
         fitted_path = out / "vehicle.fitted.toml"
         write_text_atomic(fitted_path, fitted_vehicle.to_toml())
 
@@ -185,7 +186,9 @@ def run_gap(flight: Flight, vehicle: Vehicle | str | Path, max_effects: int = 3,
     if png and out_dir is not None:
         from .png import write_gap_pngs
 
-        extra["png"] = [str(p) for p in write_gap_pngs(Path(out_dir), prob, sel, ol_before, ol_after, ladder)]
+        with output_errors(out_dir):
+            pngs = write_gap_pngs(Path(out_dir), prob, sel, ol_before, ol_after, ladder)
+        extra["png"] = [str(p) for p in pngs]
     extra["runtime_s"] = time.perf_counter() - t_start
     extra["model_evaluations"] = model.evaluations
     # residual series of the first channel for viewers (not part of the JSON)
