@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from .atomic import write_json_atomic
-from .errors import QlogError
+from .errors import QlogError, UsageError
 from .io import load
 from .io.store import save_flight
 from .summary import describe
@@ -38,8 +38,17 @@ def find_samples(samples: str | Path | None = None) -> Path:
     """The sample-log folder: ``samples``, $QLOG_SAMPLES, ./sample_logs, or the repository's."""
     cands = [samples, os.environ.get("QLOG_SAMPLES"), Path.cwd() / "sample_logs",
              Path(__file__).resolve().parents[1] / "sample_logs"]
-    for c in cands:
-        if c and Path(c).is_dir() and any(Path(c).iterdir()):
+    if samples is not None:
+        # an explicit folder is used or refused, never silently replaced by the bundled samples
+        root = Path(samples)
+        if not root.is_dir() or not sample_sources(root):
+            found = ("one sample's log itself (pass its parent folder)"
+                     if any((root / n).exists() for n in LOG_NAMES) else "none")
+            raise UsageError(f"--samples {root}: expected sample folders NAME/ each holding a log "
+                             f"({', '.join(LOG_NAMES)}) and its vehicle.toml; found {found}")
+        return root
+    for c in cands[1:]:
+        if c and Path(c).is_dir() and sample_sources(Path(c)):
             return Path(c)
     raise QlogError("no sample logs found: run from the qlog checkout (sample_logs/) or pass --samples DIR")
 
@@ -113,9 +122,9 @@ def run_demo(output: str | Path, samples: str | Path | None = None,
     """
     from .viz.rerun_log import view_flight
 
+    root = find_samples(samples)  # before anything is made in ``output``
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
-    root = find_samples(samples)
     st = _Steps(out)
     rrd = out / "demo.rrd"
     if rrd.exists():

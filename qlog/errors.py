@@ -67,6 +67,13 @@ class OutputError(QlogError):
         return cls(f"cannot write {path}: {reason}")
 
 
+class UsageError(QlogError):
+    """An input option points at something of the wrong kind (a folder without what it should hold).
+    Bad usage: the CLI exits 2 with one line saying what was expected there."""
+
+    exit_code = 2
+
+
 class MissingDependencyError(QlogError):
     """An optional runtime package is not importable."""
 
