@@ -19,10 +19,12 @@ def info_text(d: dict[str, Any]) -> str:
     if rep.get("records_read"):
         lines.append(f"  records: {rep['records_read']} read, {rep.get('records_kept', 0)} kept, "
                      f"{rep.get('records_skipped', 0)} skipped {rep.get('skipped_reasons') or ''}")
-    for name, s in d.get("streams", {}).items():
+    streams = d.get("streams", {})
+    width = max([12, *map(len, streams)])  # every name fits: odometry_groundtruth_att is 24
+    for name, s in streams.items():
         nom = f" (nominal {s['nominal_hz']:.1f})" if s.get("nominal_hz") else ""
         extra = ", ".join(f"{k} {s[k]}" for k in ("gaps", "duplicates", "out_of_order") if s.get(k))
-        lines.append(f"  {name:<12} {s['rows']:>9} rows {s['rate_hz']:>9.2f} Hz{nom} {s['duration_s']:>9.2f} s  "
+        lines.append(f"  {name:<{width}} {s['rows']:>9} rows {s['rate_hz']:>9.2f} Hz{nom} {s['duration_s']:>9.2f} s  "
                      f"{', '.join(s['fields'])}" + (f"  [{extra}]" if extra else ""))
     sources = d.get("sources") or []
     if len(sources) > 1:
