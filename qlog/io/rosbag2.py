@@ -15,6 +15,7 @@ topic, in total) are checked against what the storage holds.
 
 from __future__ import annotations
 
+import re
 import sqlite3
 from pathlib import Path
 from typing import Any
@@ -51,7 +52,11 @@ def detect(path: Path) -> bool:
         finally:
             con.close()
     except SQL_ERRORS:
-        return False
+        # a cut or damaged database refuses queries, but its schema (page 1) still names the bag's tables;
+        # read() then recovers what the rest of the file holds
+        with open(p, "rb") as f:
+            head = f.read(1 << 16)
+        names = {m.decode() for m in re.findall(rb'CREATE TABLE "?(\w+)', head)}
     return {"messages", "topics"} <= names
 
 

@@ -325,6 +325,17 @@ def test_rosbag2_cut_db3_keeps_the_readable_rows_and_reports_the_missing_pages(t
     assert any("unreadable" in x for x in rep["notes"])
 
 
+@pytest.mark.parametrize("share", [0.1, 0.5, 0.9])
+def test_a_bare_cut_db3_is_detected_and_read_as_far_as_it_goes(tmp_path: Path, share: float) -> None:
+    truth = small_flight(duration_s=4.0)
+    data = _db(write_rosbag2(truth, tmp_path / "bag")).read_bytes()
+    cut = tmp_path / "cut.db3"
+    cut.write_bytes(data[: int(len(data) * share)])
+    assert detect(cut) == "rosbag2"  # sqlite refuses to query it; its schema page still names the tables
+    f = load(cut)
+    assert f.meta.report["status"] == "truncated" and 0 < len(f.imu) < len(truth.imu)
+
+
 def test_rosbag2_damaged_page_inside_the_db3_is_skipped(tmp_path: Path) -> None:
     truth = small_flight(duration_s=4.0)
     p = write_rosbag2(truth, tmp_path / "bag")
