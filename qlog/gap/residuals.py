@@ -279,10 +279,12 @@ def prepare_channels(flight: Flight, vehicle: Vehicle, tau0_s: float, work_hz: f
     od: Odometry | None = flight.odometry
     if od is not None and (od.q_wb is None or (od.vel_w_m_s is None and od.pos_w_m is None) or len(od) < 10):
         od = None
+    short = [f"{s.kind} has {len(s)} samples" for s in (flight.imu, flight.odometry) if s is not None and len(s) < 10]
     if imu is not None and len(imu) < 10:
         imu = None
     if imu is None and od is None:
-        raise MissingDataError("qlog gap needs an IMU or odometry besides the rotor speeds")
+        why = f" ({', '.join(short)}; >= 10 needed)" if short else ""
+        raise MissingDataError(f"qlog gap needs an IMU or odometry besides the rotor speeds{why}")
     commanded = motors.attrs.get("rpm_source", "commanded") == "commanded"
     used: dict[str, Any] = {"rotor_speeds": "commanded RPM lagged by the model's tau" if commanded
                             else f"{motors.attrs.get('rpm_source')} RPM (no lag applied)"}
