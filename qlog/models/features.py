@@ -122,7 +122,7 @@ class FeatureSpec:
     @property
     def columns(self) -> tuple[Column, ...]:
         """The input columns in order."""
-        out = []
+        out: list[Column] = []
         for q in self.quantities:
             spec = QUANTITIES[q]
             names = spec.columns or tuple(f"rpm_{i + 1}" for i in range(self.n_rotors))

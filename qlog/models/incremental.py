@@ -11,6 +11,7 @@ The Cholesky modifications are in :mod:`qlog.models.cholesky`.
 from __future__ import annotations
 
 import math
+from typing import Self
 
 import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
@@ -57,7 +58,7 @@ class IncrementalLeastSquares:
         self.n_updates_ = 0
         self._single = b.ndim == 1
         self._b = b.reshape(p, -1)
-        self._coef = None
+        self._coef: np.ndarray | None = None
         if window is not None:
             self._buf_phi = np.empty((window, p))
             self._buf_y = np.empty((window, self._b.shape[1]))
@@ -90,7 +91,7 @@ class IncrementalLeastSquares:
     def _sync(self) -> None:
         self._coef = None
 
-    def update_features(self, phi: np.ndarray, y) -> IncrementalLeastSquares:
+    def update_features(self, phi: np.ndarray, y) -> Self:
         """Add one sample: basis values ``phi`` (p,), target ``y`` (k,) or scalar. Returns ``self``."""
         phi = np.asarray(phi, dtype=np.float64)
         yy = self._y2(y, 1)[0]
@@ -111,14 +112,13 @@ class IncrementalLeastSquares:
         self.L_ = rank_one(self.L_, phi, -1.0)
         self._b -= np.outer(phi, y)
 
-    def downdate_features(self, phi: np.ndarray, y) -> IncrementalLeastSquares:
+    def downdate_features(self, phi: np.ndarray, y) -> Self:
         """Remove a sample added earlier (outside the window bookkeeping). Returns ``self``."""
         self._remove_one(np.asarray(phi, dtype=np.float64), self._y2(y, 1)[0])
         self._sync()
         return self
 
-    def update_features_many(self, Phi: np.ndarray, Y: np.ndarray, block_rows: int = BLOCK_ROWS
-                             ) -> IncrementalLeastSquares:
+    def update_features_many(self, Phi: np.ndarray, Y: np.ndarray, block_rows: int = BLOCK_ROWS) -> Self:
         """Add samples in order, rows ``Phi`` (N, p) and ``Y`` (N,) or (N, k), in blocks.
 
         Equivalent to ``update_features`` per row (with the same window); about
@@ -130,7 +130,7 @@ class IncrementalLeastSquares:
         with single_threaded_blas(Phi.shape[0] > B):
             for s in range(0, Phi.shape[0], B):
                 P, Yb = Phi[s:s + B], Y[s:s + B]
-                old = self._push_block(P, Yb) if self.window is not None else None
+                old = self._push_block(P, Yb, self.window) if self.window is not None else None
                 self.L_ = block_modify(self.L_, P, None if old is None else old[0])
                 self._b += P.T @ Yb
                 if old is not None:
@@ -139,9 +139,9 @@ class IncrementalLeastSquares:
         self._sync()
         return self
 
-    def _push_block(self, P: np.ndarray, Yb: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """Store a block in the ring buffer; return the rows it pushes out of the window."""
-        W, nb = self.window, P.shape[0]
+    def _push_block(self, P: np.ndarray, Yb: np.ndarray, W: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """Store a block in the ring buffer of ``W`` rows; return the rows it pushes out of the window."""
+        nb = P.shape[0]
         drop = max(0, self._count + nb - W)
         out = None
         if drop:
@@ -156,10 +156,11 @@ class IncrementalLeastSquares:
     @property
     def coef_(self) -> np.ndarray:
         """Weights ``A^-1 b`` by two triangular solves: (k, p), or (p,) for one output."""
-        if self._coef is None:
+        coef = self._coef
+        if coef is None:
             a = cho_solve((self.L_, True), self._b, check_finite=False).T
-            self._coef = a[0] if self._single else a
-        return self._coef
+            coef = self._coef = a[0] if self._single else a
+        return coef
 
 
 class IncrementalSSGPR(IncrementalLeastSquares):

@@ -55,7 +55,10 @@ class BayesianLinearRegression(Model):
 
     def transform(self, X: np.ndarray) -> np.ndarray:
         """Basis functions ``Phi = [X, 1]`` (or ``X``). (N, d) -> (N, p)."""
-        X = check_X(X, getattr(self, "n_features_in_", None))
+        return self._basis(check_X(X, getattr(self, "n_features_in_", None)))
+
+    def _basis(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`transform` of an already validated ``X`` (N, d), whatever the fitted d."""
         return np.column_stack([X, np.ones(X.shape[0])]) if self.fit_intercept else X
 
     def stats(self, X: np.ndarray, y: np.ndarray, chunk_rows: int = CHUNK_ROWS) -> SufficientStats:
@@ -66,8 +69,8 @@ class BayesianLinearRegression(Model):
     def fit(self, X: np.ndarray, y: np.ndarray) -> BayesianLinearRegression:
         """Fit on inputs ``X`` (N, d) and targets ``y`` (N,) or (N, k). Returns ``self``."""
         X, y = check_Xy(X, y)
-        self.n_features_in_ = None
-        return self.fit_stats(self.stats(X, y))
+        # _basis, not transform: a refit may change the number of inputs
+        return self.fit_stats(accumulate_stats(self._basis, X, y, CHUNK_ROWS))
 
     def fit_stats(self, stats: SufficientStats) -> BayesianLinearRegression:
         """Fit from :class:`SufficientStats` of this model's basis (any number of flights summed)."""

@@ -139,13 +139,15 @@ class SparseSpectrumGP(Model):
         X, y = check_Xy(X, y)
         check_X(X, self.n_features_in_)
         sc = self._scale
-        total = None
+        total: SufficientStats | None = None
         with single_threaded_blas(X.shape[0] > chunk_rows):
             for s in range(0, X.shape[0], chunk_rows):
                 Pt = spectral.cos_sin_t(self.omega_, X[s:s + chunk_rows], self.x_mean_)
                 Pt *= sc
                 part = SufficientStats.from_transposed(Pt, y[s:s + chunk_rows])
                 total = part if total is None else total + part
+        if total is None:  # unreachable: check_Xy rejects an empty X, so one chunk always runs
+            raise ValueError("X is empty")
         return total
 
     # -- fitting ------------------------------------------------------------------------------
@@ -153,7 +155,7 @@ class SparseSpectrumGP(Model):
         """Fit inputs ``X`` (N, d) and targets ``y`` (N,) or (N, k); returns ``self``."""
         X, y = check_Xy(X, y)
         self.init_features(X)
-        self.optimizer_results_ = None
+        self.optimizer_results_: list[tuple[float, np.ndarray]] | None = None
         if self.optimize:
             self._optimize(X, y)
         return self.fit_stats(self.stats(X, y))
