@@ -83,7 +83,7 @@ class _Model:
         self.L = np.asarray(model.L_, dtype=float)
         self.nb = self.L.shape[0]
         self.b = np.asarray(model.phi_t_y_, dtype=float).reshape(self.nb, -1)
-        if self.kind == "ssgpr":
+        if isinstance(model, SparseSpectrumGP):
             self.omega, self.mu = model.omega_, model.x_mean_
             self.m = self.omega.shape[0]
             self.scale = model.sigma_f_ / np.sqrt(self.m)

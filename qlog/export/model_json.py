@@ -78,11 +78,12 @@ def model_to_dict(model: Any, spec: FeatureSpec | None = None, target: Mapping[s
     if spec is not None and spec.mean is None and kind == "ssgpr":
         spec = FeatureSpec(spec.quantities, spec.n_rotors, tuple(model.x_mean_), tuple(model.x_scale_))
     cols = spec.columns if spec is not None else None
+    inputs: list[dict[str, str | float]]
     if cols is None:
         inputs = [{"name": f"x{j + 1}", "unit": "", "quantity": "", "frame": ""} for j in range(d)]
     else:
         inputs = [{"name": c.name, "unit": c.unit, "quantity": c.quantity, "frame": c.frame} for c in cols]
-    if spec is not None and spec.mean is not None:
+    if spec is not None and spec.mean is not None and spec.std is not None:
         for c, mu, sd in zip(inputs, spec.mean, spec.std):
             c["mean"], c["std"] = mu, sd
     tgt = dict(target or {})

@@ -240,8 +240,9 @@ def width_hz_rbj(f0_hz: float, fs_hz: float, q: float) -> float:
 def _static_slots(s: NotchSettings, n: int, limit_hz: float) -> list[tuple[int, float]]:
     """The n static (harmonic, f0) to use where a firmware has only n static notches: strongest first."""
     cand = [(k, f) for k, f in enumerate(s.static_f0_hz, start=1) if 0 < f < min(limit_hz, 0.5 * s.fs_hz)]
-    if s.harmonic_energy_db is not None:
-        cand.sort(key=lambda kf: -s.harmonic_energy_db[kf[0] - 1] if kf[0] <= len(s.harmonic_energy_db) else 0.0)
+    energy = s.harmonic_energy_db
+    if energy is not None:
+        cand.sort(key=lambda kf: -energy[kf[0] - 1] if kf[0] <= len(energy) else 0.0)
     return cand[:n]
 
 
