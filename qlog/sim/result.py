@@ -88,9 +88,12 @@ class SimResult:
             truth["log"] = {"format": "flight", "file": log.name}
         else:
             from qlog.io.sdlog.reader import write_sdlog
+            gyro_scale, accel_scale = self.vehicle.gyro_scale, self.vehicle.accel_scale
+            if gyro_scale is None or accel_scale is None:
+                raise ValueError("an SD log needs the vehicle's gyro_scale and accel_scale; save as 'flight'")
             log = out / "flight.bin"
-            info = write_sdlog(log, self.flight.imu, self.flight.motors, self.vehicle.gyro_scale,
-                               self.vehicle.accel_scale, t0_us=int(self.flight.meta.t0_ns) // 1000,
+            info = write_sdlog(log, self.flight.imu, self.flight.motors, gyro_scale,
+                               accel_scale, t0_us=int(self.flight.meta.t0_ns) // 1000,
                                layout="packed", byteorder="little")
             truth["log"] = {"format": "sdlog", "file": log.name, "writer": info}
         vehicle_path = out / "vehicle.toml"

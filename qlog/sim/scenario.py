@@ -91,7 +91,8 @@ def simulate(scenario: str | Trajectory, vehicle: Vehicle | str | Path | None = 
         raise ValueError("rotor_inertia needs a motor lag (rotor speeds that jump make dW_r/dt impulsive): "
                          "inject motor_lag too, or give the vehicle a time_constant")
     plant = Plant(model)
-    max_rpm = float(max_rpm or nominal.rpm_for_force(3.0 * nominal.mass_kg * G0_M_S2 / nominal.n_rotors))
+    hover_x3_n = np.asarray(3.0 * nominal.mass_kg * G0_M_S2 / nominal.n_rotors)
+    max_rpm = float(max_rpm or nominal.rpm_for_force(hover_x3_n))
     ctrl = Controller(nominal, gains or Gains(), max_rpm)
     rng_turb, rng_vib, rng_imu, rng_odom = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
 
@@ -135,7 +136,7 @@ def simulate(scenario: str | Trajectory, vehicle: Vehicle | str | Path | None = 
         "scenario": traj.name, "seed": int(seed), "duration_s": float(t[-1]), "t0_ns": T0_NS,
         "rates_hz": {"imu": float(imu_rate_hz), "control": control_rate_hz, "odometry": float(odom_rate_hz)},
         "effects": injected, "vehicle_effects": {k: dict(v) for k, v in nominal.effects.items()},
-        "turbulence": None if turb is None else _turbulence_params(turbulence),
+        "turbulence": None if turbulence is None else _turbulence_params(turbulence),
         "noise": {"enabled": bool(noise), **levels.to_dict(imu_rate_hz)},
         "vibration": {"enabled": bool(vibration), "rotor_angle0_rad": phi0.tolist(), **vib.to_dict()},
         "true_vehicle": model.to_dict(),
@@ -187,11 +188,12 @@ def _fly(plant: Plant, ctrl: Controller, ref, turb: np.ndarray | None, n: int, e
     y0 = 0.5 * ref.yaw_rad[0]
     x = [*ref.pos_w_m[0].tolist(), *ref.vel_w_m_s[0].tolist(), math.cos(y0), 0.0, 0.0, math.sin(y0), 0.0, 0.0, 0.0]
     xs, rs, cs = [], [], []
-    r = cmd = None
+    r: list[float] = []
+    cmd: list[float] = []
     for i in range(n):
-        if i % every == 0:
+        if i % every == 0:  # true at i = 0, so r and cmd are set before their first use
             cmd = ctrl.command(x, rows[i // every])
-            r = list(cmd) if (r is None or plant.tau == 0.0) else r
+            r = list(cmd) if (i == 0 or plant.tau == 0.0) else r
         xs.append(x)
         rs.append(r)
         cs.append(cmd)
