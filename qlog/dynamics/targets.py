@@ -58,7 +58,7 @@ from qlog.dynamics.target_sources import (
     white_noise_std,
 )
 from qlog.errors import MissingDataError
-from qlog.flight import Flight
+from qlog.flight import Flight, Imu, Odometry, Stream
 from qlog.models import FeatureSpec, build_inputs
 from qlog.signal.smoothing import resample, rts_smooth, savgol_derivative
 from qlog.units import GRAVITY_W_M_S2
@@ -173,7 +173,8 @@ def accel_targets(flight: Flight, vehicle: Vehicle | None = None, *, source: str
     imu = find_stream(flight, "imu", "accel_b_m_s2")
     sf_ok = imu is not None and (frame == "body" or find_stream(flight, "odometry", "q_wb") is not None)
     if source == "auto":
-        if vel is not None and (vel[1].rate_hz >= 20.0 or not (sf_ok and imu[1].rate_hz >= 50.0)):
+        sf_fast = sf_ok and imu is not None and imu[1].rate_hz >= 50.0
+        if vel is not None and (vel[1].rate_hz >= 20.0 or not sf_fast):
             source = "velocity"
         elif sf_ok:
             source = "specific_force"
@@ -212,7 +213,7 @@ def _state_inputs(flight: Flight, t: np.ndarray, q: np.ndarray | None, vel_w: np
     """Model inputs resampled onto the grid ``t``."""
     out: dict[str, np.ndarray] = {}
     pos = find_stream(flight, "odometry", "pos_w_m")
-    if pos is not None:
+    if pos is not None and isinstance(pos[1], Odometry) and pos[1].pos_w_m is not None:
         out["pos_w_m"] = resample(pos[1].t_s, pos[1].pos_w_m, t)
     if vel_w is not None:
         out["vel_w_m_s"] = vel_w
@@ -225,13 +226,25 @@ def _state_inputs(flight: Flight, t: np.ndarray, q: np.ndarray | None, vel_w: np
             out["uz_w_m_s2"] = u[:, None] * rot.rotate(q, E3)
     if u is not None:
         out["thrust_accel_m_s2"] = u
-    rate = find_stream(flight, "imu", "gyro_b_rad_s") or find_stream(flight, "odometry", "rate_b_rad_s")
+    rate = _body_rates(flight)
     if rate is not None:
-        r = rate[1].gyro_b_rad_s if rate[1].kind == "imu" else rate[1].rate_b_rad_s
-        out["rate_b_rad_s"] = to_grid(rate[1].t_s, r, t)
+        out["rate_b_rad_s"] = to_grid(rate[1].t_s, rate[2], t)
     if th.rpm is not None:
         out["rpm"] = to_grid(th.rpm[0], th.rpm[1], t)
     return out
+
+
+def _body_rates(flight: Flight) -> tuple[str, Stream, np.ndarray] | None:
+    """Body rates (N, 3) rad/s FLU: the IMU gyro, else the odometry rates; with the stream and its name."""
+    found = find_stream(flight, "imu", "gyro_b_rad_s") or find_stream(flight, "odometry", "rate_b_rad_s")
+    if found is None:
+        return None
+    name, s = found
+    if isinstance(s, Imu) and s.gyro_b_rad_s is not None:
+        return name, s, s.gyro_b_rad_s
+    if isinstance(s, Odometry) and s.rate_b_rad_s is not None:
+        return name, s, s.rate_b_rad_s
+    return None
 
 
 def _accel_from_velocity(flight, vel, th: ThrustSource, derivative, window_s, polyorder, in_air, method):
@@ -309,6 +322,7 @@ def _accel_from_specific_force(flight, imu, vel, th: ThrustSource, rate_hz, cuto
                            "an attitude (q_wb) to rotate the specific force", flight)
     if qs is not None:
         t0, t1 = max(t0, qs[1].t_s[0]), min(t1, qs[1].t_s[-1])
+    q_src = qs[1].q_wb if qs is not None and isinstance(qs[1], Odometry) else None
     t = np.arange(math.ceil(t0 * rate_hz), math.floor(t1 * rate_hz) + 1) / rate_hz
     fg = to_grid(ti, f_lp, t)
     ug = resample(ti, u_lp, t)
@@ -319,7 +333,7 @@ def _accel_from_specific_force(flight, imu, vel, th: ThrustSource, rate_hz, cuto
     else:
         th_u = th.u
     air &= thrust_floor(flight, ug, in_air)
-    q = None if qs is None else rot.slerp(t, qs[1].t_s, qs[1].q_wb)
+    q = None if qs is None or q_src is None else rot.slerp(t, qs[1].t_s, q_src)
     nom_b = ug[:, None] * E3
     if q is not None:
         meas, nom = rot.rotate(q, fg) + GRAVITY_W_M_S2, rot.rotate(q, nom_b) + GRAVITY_W_M_S2
@@ -349,7 +363,7 @@ def _accel_from_specific_force(flight, imu, vel, th: ThrustSource, rate_hz, cuto
 
 # -- angular-acceleration target ---------------------------------------------------------------------------
 
-def angular_targets(flight: Flight, vehicle: Vehicle, *, window_s: float = 0.04, polyorder: int = 3,
+def angular_targets(flight: Flight, vehicle: Vehicle | None, *, window_s: float = 0.04, polyorder: int = 3,
                     rate_hz: float = 200.0, harmonics: int = 6, notch_q: float = 5.0,
                     in_air: bool = True) -> Targets:
     """Angular-acceleration disturbance alpha - I^-1 (tau - w x I w), thesis (5.11), body FLU.
@@ -368,7 +382,7 @@ def angular_targets(flight: Flight, vehicle: Vehicle, *, window_s: float = 0.04,
     """
     if vehicle is None:
         raise ValueError("the angular target needs a vehicle (inertia, mixer, thrust curve)")
-    gyro = find_stream(flight, "imu", "gyro_b_rad_s") or find_stream(flight, "odometry", "rate_b_rad_s")
+    gyro = _body_rates(flight)
     rotors = rotor_rpm(flight, vehicle)
     if gyro is None or rotors is None:
         raise missing_data("angular target", "a gyro (imu gyro_b_rad_s or odometry rate_b_rad_s) and rotor "
@@ -376,9 +390,9 @@ def angular_targets(flight: Flight, vehicle: Vehicle, *, window_s: float = 0.04,
     if rotors[1].shape[1] != vehicle.n_rotors:
         raise MissingDataError(f"motors stream {rotors[2]['stream']} has {rotors[1].shape[1]} rotors; the "
                                f"vehicle {vehicle.name} has {vehicle.n_rotors}")
-    gname, g = gyro
+    gname, g, w_gyro = gyro
     tg = g.t_s
-    w_raw = np.asarray(g.gyro_b_rad_s if g.kind == "imu" else g.rate_b_rad_s, dtype=float)
+    w_raw = np.asarray(w_gyro, dtype=float)
     rpm_g = resample(rotors[0], rotors[1], tg)
     fs = g.rate_hz
     if fs >= 4.0 * harmonics:
@@ -402,14 +416,14 @@ def angular_targets(flight: Flight, vehicle: Vehicle, *, window_s: float = 0.04,
     att = attitude_at(flight, t)
     inputs: dict[str, np.ndarray] = {"rate_b_rad_s": w_g, "rpm": r_g}
     od = find_stream(flight, "odometry", "vel_w_m_s")
-    if od is not None:
+    if od is not None and isinstance(od[1], Odometry) and od[1].vel_w_m_s is not None:
         inputs["vel_w_m_s"] = resample(od[1].t_s, od[1].vel_w_m_s, t)
     if att is not None:
         inputs["q_wb"], inputs["yaw_rad"] = att[0], rot.to_euler_zyx(att[0])[:, 2]
         if "vel_w_m_s" in inputs:
             inputs["vel_b_m_s"] = rot.rotate_inverse(att[0], inputs["vel_w_m_s"])
     pos = find_stream(flight, "odometry", "pos_w_m")
-    if pos is not None:
+    if pos is not None and isinstance(pos[1], Odometry) and pos[1].pos_w_m is not None:
         inputs["pos_w_m"] = resample(pos[1].t_s, pos[1].pos_w_m, t)
     corr = savgol_window_s(tg, window_s, polyorder)
     method = {"target": "angular", "equation": "thesis (5.11)", "correlation_s": corr, "frame": "body",
