@@ -73,7 +73,8 @@ def _write_json(path: Path, obj: Any) -> Path:
 
 class _Steps:
     def __init__(self, out: Path) -> None:
-        self.out, self.steps = out, []
+        self.out = out
+        self.steps: list[dict[str, Any]] = []
 
     def add(self, name: str, summary: str, files: list[Any]) -> None:
         self.steps.append({"name": name, "summary": summary, "files": [str(f) for f in files]})

@@ -28,7 +28,8 @@ def load_sources(srcs: str | Path | Sequence[str | Path], vehicle: str | Path | 
     """
     from qlog.sync.merge import merge_flights
     srcs = [srcs] if isinstance(srcs, (str, Path)) else list(srcs)
-    extra = {"progress": terminal_progress(progress_label)} if progress_label else {}
+    # typed as load's own **extra, which it hands to the importer
+    extra: dict[str, Any] = {"progress": terminal_progress(progress_label)} if progress_label else {}
     flights = [load(s, vehicle=vehicle, gyro_scale=gyro_scale, accel_scale=accel_scale, mapping=mapping, **extra)
                for s in srcs]
     flight = flights[0] if len(flights) == 1 else merge_flights(flights, align=align)

@@ -56,15 +56,12 @@ def make_blueprint(parts: Mapping[str, Sequence[str]], entities: Collection[str]
         tabs.append(rrb.TextDocumentView(origin=f"{root}/info", name="Info"))
     panels = (rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
               rrb.TimePanel(state="expanded"))
-    if not tabs and spatial is None:
+    sides: list[rrb.Container | rrb.View] = [] if spatial is None else [spatial]
+    if tabs:
+        sides.append(rrb.Tabs(*tabs, active_tab=0))
+    if not sides:
         return rrb.Blueprint(*panels, auto_layout=True, auto_views=True)
-    right = rrb.Tabs(*tabs, active_tab=0) if tabs else None
-    if spatial is None:
-        top = right
-    elif right is None:
-        top = spatial
-    else:
-        top = rrb.Horizontal(spatial, right, column_shares=[2, 3])
+    top = sides[0] if len(sides) == 1 else rrb.Horizontal(*sides, column_shares=[2, 3])
     return rrb.Blueprint(top, *panels)
 
 
@@ -126,7 +123,7 @@ def _gap(roots: Sequence[str], entities: Sequence[str]) -> Any:
     axes = [e for e in _under(root, entities) if e.count("/") == root.count("/") + 1
             and e.rsplit("/", 1)[-1] not in ("effects", "log")]
     plots = [rrb.TimeSeriesView(origin=e, name=f"residual {e.rsplit('/', 1)[-1]}: before vs after") for e in axes]
-    text = [rrb.TextDocumentView(origin=f"{root}/effects", name="named effects")]
+    text: list[rrb.View] = [rrb.TextDocumentView(origin=f"{root}/effects", name="named effects")]
     if f"{root}/log" in entities:
         text.append(rrb.TextLogView(origin=f"{root}/log", name="effects over time"))
     return rrb.Horizontal(rrb.Vertical(*(plots or [rrb.TimeSeriesView(origin=root)])), rrb.Vertical(*text),

@@ -25,7 +25,7 @@ import numpy as np
 
 from qlog import rotations
 from qlog.dynamics.nominal import thrust_torque
-from qlog.flight import Flight, Imu, kind_of
+from qlog.flight import Flight, Imu, Odometry, kind_of
 from qlog.units import G0_M_S2
 from qlog.vehicle import Vehicle
 from qlog.viz.rerun_recording import (
@@ -90,7 +90,7 @@ def log_flight(flight: Flight, rec: Recording | None = None, vehicle: Vehicle | 
             a = getattr(stream, fname, None)
             if a is not None:
                 _series(rec, f"{prefix}/{name}/{fname}", stream.t_s, a, fname)
-        if kind == "odometry" and stream.q_wb is not None:
+        if isinstance(stream, Odometry) and stream.q_wb is not None:
             euler = np.degrees(rotations.to_euler_zyx(stream.q_wb))
             euler[:, 2] = np.degrees(np.unwrap(np.radians(euler[:, 2])))
             rec.send_scalars(f"{prefix}/{name}/euler_deg", stream.t_s, euler,
@@ -167,9 +167,10 @@ def _log_scene(rec: Recording, flight: Flight, vehicle: Vehicle | None, world: s
     rotor_pos = _rotor_geometry(vehicle, n_rotors)
     arm_m = float(np.median(np.linalg.norm(rotor_pos[:, :2], axis=1)))
     speed = None if motors is None else (motors.rpm if motors.rpm is not None else motors.command_norm)
-    coloured = speed is not None and speed.shape[1] == len(rotor_pos)
-    _log_body(rec, vehicle_path, rotor_pos, arm_m, grey=not coloured)
-    if coloured:
+    if speed is not None and speed.shape[1] != len(rotor_pos):
+        speed = None  # speeds that do not match the rotor geometry leave the rotors grey
+    _log_body(rec, vehicle_path, rotor_pos, arm_m, grey=speed is None)
+    if motors is not None and speed is not None:
         idx = decimate_index(motors.t_s, rate_hz)
         lo, hi = np.percentile(speed, [1.0, 99.0])
         colours = colormap((speed[idx] - lo) / max(hi - lo, 1e-9)).reshape(-1, 3)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -34,6 +34,9 @@ from qlog.viz.rerun_pipelines import (
     log_spectrogram_result,
 )
 from qlog.viz.rerun_recording import PART_KINDS, Recording, new_recording, recording_id_for, rr
+
+if TYPE_CHECKING:
+    from rerun.chunk import Chunk
 
 VIEWER_PORT = 9876
 WEB_GRPC_PORT = 9877
@@ -75,7 +78,7 @@ def write_recording(path: str | os.PathLike | None, rec: Recording, spawn: bool 
         raise ValueError("write_recording needs a path, spawn=True or web=True")
     parts = {k: list(v) for k, v in rec.parts.items()}
     rows = dict(rec.rows)
-    kept: list[Any] = []
+    kept: list[Chunk] = []
     target = Path(path) if path is not None else None
     if append and target is not None and target.exists():
         kept, old_parts, old_rows = _existing(target, rec)
@@ -107,7 +110,7 @@ def write_recording(path: str | os.PathLike | None, rec: Recording, spawn: bool 
         # Leaving the stream's context finalises file sinks (footer written) and keeps gRPC ones streaming.
         with rec.stream:
             pass
-        if tmp is not None:
+        if tmp is not None and target is not None:
             with output_errors(target):
                 os.replace(tmp, target)
     finally:
@@ -131,7 +134,7 @@ def _temporary_beside(target: Path) -> Path:
     return Path(tmp)
 
 
-def _existing(path: Path, rec: Recording) -> tuple[list[Any], dict[str, list[str]], dict[str, int]]:
+def _existing(path: Path, rec: Recording) -> tuple[list[Chunk], dict[str, list[str]], dict[str, int]]:
     """Chunks of ``path``'s recording not under a root that ``rec`` logs, with their parts and rows."""
     from rerun.chunk import RrdReader
 
@@ -149,7 +152,8 @@ def _existing(path: Path, rec: Recording) -> tuple[list[Any], dict[str, list[str
     if stores and stores[0].recording_id != rec.recording_id:
         raise FormatError(path, f"cannot append to it: it holds recording {stores[0].recording_id}, "
                                 f"another flight than {rec.recording_id}; write a new file")
-    kept, rows = [], {}
+    kept: list[Chunk] = []
+    rows: dict[str, int] = {}
     for chunk in chunks:
         entity = chunk.entity_path.strip("/")
         if entity.startswith("__") or replaced(entity):
@@ -193,7 +197,7 @@ def view_flight(flight: Flight, out_path: str | os.PathLike | None, vehicle: Veh
     dict : the :func:`write_recording` summary (entity paths, rows per entity, file size)
     """
     if isinstance(vehicle, (str, os.PathLike)):
-        vehicle = load_vehicle(vehicle)
+        vehicle = load_vehicle(Path(vehicle))
     elif vehicle is None and flight.meta.vehicle and Path(flight.meta.vehicle).is_file():
         vehicle = load_vehicle(flight.meta.vehicle)
     rec = log_flight(flight, new_recording(flight, recording_id), vehicle=vehicle, notch=notch, residual=residual)
