@@ -139,3 +139,12 @@ def test_registry_exports_lazily(tmp_path, ssgpr):
         exporter("onnx")
     with pytest.raises(TypeError, match="cannot export"):
         save_model(object(), tmp_path / "x.json")
+
+
+def test_a_spec_with_a_mean_but_no_std_exports_without_input_statistics():
+    from qlog.export.model_json import model_to_dict
+    V, y = _data()
+    lin = BayesianLinearRegression(alpha=1.0).fit(V, y)
+    doc = model_to_dict(lin, FeatureSpec(("v",), mean=(0.0, 0.0, 0.0)), TARGET)
+    assert len(doc["inputs"]) == 3
+    assert all("mean" not in c and "std" not in c for c in doc["inputs"])

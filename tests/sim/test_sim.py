@@ -338,3 +338,11 @@ def test_save_sdlog(tmp_path):
     scale = res.vehicle.accel_scale
     np.testing.assert_allclose(back.imu.accel_b_m_s2, res.flight.imu.accel_b_m_s2, atol=scale)
     np.testing.assert_allclose(back.motors.rpm, res.flight.motors.rpm, atol=1.0)
+
+
+def test_save_sdlog_needs_the_imu_scales(tmp_path, fig8):
+    from dataclasses import replace
+    res = replace(fig8, vehicle=replace(fig8.vehicle, gyro_scale=None))
+    with pytest.raises(ValueError, match="gyro_scale"):
+        res.save(tmp_path, format="sdlog")
+    assert not (tmp_path / "flight.bin").exists()
