@@ -17,10 +17,10 @@ from types import ModuleType
 EXPORTERS: dict[str, str] = {
     "json": "qlog.export.model_json",
     "c": "qlog.export.model_c",
-    "px4": "qlog.export.notch_params",
-    "ardupilot": "qlog.export.notch_params",
-    "betaflight": "qlog.export.notch_params",
-    "notch_json": "qlog.export.notch_params",
+    "px4": "qlog.export.notch",
+    "ardupilot": "qlog.export.notch",
+    "betaflight": "qlog.export.notch",
+    "notch_json": "qlog.export.notch",
     "notch_c": "qlog.export.notch_c",
 }
 """Exporter name -> module (imported lazily by :func:`exporter`)."""

@@ -241,3 +241,11 @@ def test_bad_settings_and_targets(tmp_path):
         export_notch(_settings(), "inav", tmp_path / "x")
     with pytest.raises(ValueError, match="harmonic_weights"):
         _settings(harmonic_weights=(1.0, 1.0))
+
+
+def test_the_firmware_exporters_and_the_old_module_name_are_one_implementation():
+    import qlog.export.notch as notch
+    import qlog.export.notch_params as old
+    from qlog.export import exporter
+    assert all(exporter(name) is notch for name in ("px4", "ardupilot", "betaflight", "notch_json"))
+    assert all(getattr(old, name) is getattr(notch, name) for name in old.__all__)
