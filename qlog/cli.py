@@ -317,8 +317,8 @@ def spectrogram_cmd(src: Path, axes: tuple[str, ...], harmonics: int, window_s: 
     from qlog.app.render import spectrogram_text
     from qlog.app.vibration import spectrogram
     flight = _load(src, vehicle, gyro_scale, accel_scale, mapping, segment)
-    _emit(click.get_current_context(), spectrogram(flight, axes or None, harmonics, window_s, png, rerun=rerun),
-          spectrogram_text, as_json)
+    report = spectrogram(flight, axes or None, harmonics, window_s, png, rerun=rerun)
+    _emit(click.get_current_context(), report.to_dict() if as_json else report, spectrogram_text, as_json)
 
 
 @main.command("notch", epilog=f"\b\nExample:\n  {EXAMPLES['notch']}")
@@ -355,7 +355,7 @@ def notch_cmd(src: Path, q: float, harmonics: int, formula: str, rpm_smoothing: 
     result = notch(flight, q=q, harmonics=harmonics, formula=formula, rpm_smoothing_s=rpm_smoothing, mode=mode,
                    optimize=optimize, phase_budget_deg=phase_budget, export=export, out=output, source=str(src),
                    rerun=rerun)
-    _emit(click.get_current_context(), result, notch_text, as_json)
+    _emit(click.get_current_context(), result.to_dict() if as_json else result, notch_text, as_json)
 
 
 @main.command("fit", epilog=f"\b\nExample:\n  {EXAMPLES['fit']}\n  qlog fit other.qlog --vehicle v.toml --apply model.json")

@@ -82,17 +82,19 @@ class _Steps:
 def _vibration(st: _Steps, name: str, flight, rrd: Path) -> None:
     from qlog.app.vibration import notch, spectrogram
     out = st.out
-    spec = spectrogram(flight, png=out / f"{name}.spectrogram.png", rerun=rrd, recording_id=DEMO_RECORDING)
+    spec = spectrogram(flight, png=out / f"{name}.spectrogram.png", rerun=rrd,
+                       recording_id=DEMO_RECORDING).to_dict()
     _write_json(out / f"{name}.spectrogram.json", spec)
     noisy = sorted({g["harmonic"] for a in spec["axes"].values() for g in a.get("groups", []) if g["carries_noise"]})
     st.add(f"spectrogram {name}", f"harmonics carrying noise: {noisy or 'none'}; "
            f"rpm scale: {(spec.get('rpm_scale') or {}).get('verdict', 'n/a')}",
            [out / f"{name}.spectrogram.png", out / f"{name}.spectrogram.json"])
-    from qlog.app.vibration import notch_settings_from_report
+    from qlog.app.vibration import notch_settings
     from qlog.export import exporter
-    rep = notch(flight, rerun=rrd, recording_id=DEMO_RECORDING)
+    report = notch(flight, rerun=rrd, recording_id=DEMO_RECORDING)
+    rep = report.to_dict()
     files = [_write_json(out / f"{name}.notch.json", rep)]
-    settings = notch_settings_from_report(rep, source=name)
+    settings = notch_settings(report, source=name)
     for target, dest in (("px4", f"{name}.px4.params"), ("ardupilot", f"{name}.ardupilot.param"),
                          ("betaflight", f"{name}.betaflight.txt"), ("notch_json", f"{name}.notch_settings.json"),
                          ("notch_c", f"{name}_notch_c")):
@@ -212,7 +214,7 @@ def _real_log(st: _Steps, path: Path) -> None:
     from qlog.app.vibration import spectrogram
     flight = load(path)
     d = describe(flight, str(path))
-    spec = spectrogram(flight, png=st.out / "real_betaflight.spectrogram.png")
+    spec = spectrogram(flight, png=st.out / "real_betaflight.spectrogram.png").to_dict()
     _write_json(st.out / "real_betaflight.spectrogram.json", spec)
     imu = d["streams"].get("imu", {})
     st.add("real Betaflight log", f"{path.name}: {d['duration_s']:.1f} s, imu {imu.get('rate_hz', 0):.0f} Hz "

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
+
+from qlog.vibration.notch_result import NotchReport
+from qlog.vibration.spectrogram import SpectrogramReport
 
 
 def info_text(d: dict[str, Any]) -> str:
@@ -49,63 +53,70 @@ def demo_text(d: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def spectrogram_text(d: dict[str, Any]) -> str:
-    lines = [f"spectrogram of {d['stream']} at {d['fs_hz']:.0f} Hz: {d['frames']} frames, "
-             f"{d['resolution_hz']:.2f} Hz resolution"]
-    li = d["lines"]
-    if d.get("rpm_estimate"):
-        lines.append(f"  {d['rpm_estimate']}")
-    if not li["available"]:
-        reason = str(li["unavailable"]).removeprefix("unavailable because ")
+def spectrogram_text(r: SpectrogramReport) -> str:
+    """Human summary of a spectrogram report."""
+    lines = [f"spectrogram of {r.stream} at {r.fs_hz:.0f} Hz: {r.frames} frames, "
+             f"{r.resolution_hz:.2f} Hz resolution"]
+    li = r.lines
+    if r.rpm_estimate:
+        lines.append(f"  {r.rpm_estimate}")
+    if not li.available:
+        reason = str(li.unavailable).removeprefix("unavailable because ")
         lines.append(f"  rotor lines unavailable because {reason}")
     else:
-        lines.append(f"  rotor lines from {li['motors']} ({li['source']}), {li['n_motors']} motors x "
-                     f"{li['harmonics']} harmonics")
-        rs = d.get("rpm_scale") or {}
-        if rs.get("message"):
-            lines.append(f"  rpm scale: {rs['message']}")
-    for axis, a in d["axes"].items():
+        lines.append(f"  rotor lines from {li.motors} ({li.source}), {li.n_motors} motors x "
+                     f"{li.harmonics} harmonics")
+        if r.rpm_scale is not None and r.rpm_scale.message:
+            lines.append(f"  rpm scale: {r.rpm_scale.message}")
+    for a in r.axes:
         noisy = ", ".join(f"{h['harmonic']}x{' (aliased)' if h.get('aliased') else ''}"
-                          for h in a.get("groups", []) if h.get("carries_noise"))
-        nf = a["noise_floor"]["density"]
-        lines.append(f"  {axis:<8} floor {nf if nf is not None else float('nan'):.3g} {a['noise_floor']['density_unit']}"
+                          for h in a.groups if h.get("carries_noise"))
+        nf = a.noise_floor.density
+        lines.append(f"  {a.axis:<8} floor {nf if nf is not None else float('nan'):.3g} {a.noise_floor.density_unit}"
                      f"; harmonics carrying noise: {noisy or 'none'}")
-    if d.get("png"):
-        lines.append(f"  figure: {d['png']}")
+    if r.png:
+        lines.append(f"  figure: {r.png}")
     return "\n".join(lines)
 
 
-def notch_text(d: dict[str, Any]) -> str:
-    s = d["settings"]
-    lines = [f"notch bank: {s['harmonics']} harmonics x {len(s.get('median_rpm') or [])} motors, Q {s['q']}, "
-             f"{s['formula']} form, fs {s['fs_hz']:.0f} Hz, RPM from {d.get('motors_stream')} ({s.get('rpm_source')})"]
-    if d.get("rpm_estimate"):
-        lines.append(f"  {d['rpm_estimate']}")
-    var = d["variance"]
+def notch_text(r: NotchReport) -> str:
+    """Human summary of a notch report."""
+    s = r.settings
+    lines = [f"notch bank: {s.harmonics} harmonics x {len(s.median_rpm)} motors, Q {s.q}, "
+             f"{s.formula} form, fs {s.fs_hz:.0f} Hz, RPM from {r.motors_stream} ({s.rpm_source})"]
+    if r.rpm_estimate:
+        lines.append(f"  {r.rpm_estimate}")
+    var = r.variance
     stages = [k for k in ("raw", "static", "dynamic") if k in var]
     lines.append("  variance     " + "".join(f"{k:>12}" for k in stages))
     for axis in var["raw"]:
         lines.append(f"  {axis:<12} " + "".join(f"{var[k][axis]:>12.4g}" for k in stages))
-    att = [h for h in d["harmonics"] if h["motor"] == 1]
-    measured = [h for h in att if h.get("band_energy_raw") and h["attenuation_db"].get("dynamic") is not None]
+    att = [h for h in r.harmonics if h.motor == 1]
+    # NaN is what the JSON shows as null: no energy, or no dynamic stage
+    measured = [h for h in att if _finite(h.band_energy_raw) and h.band_energy_raw != 0
+                and _finite(h.attenuation_db.get("dynamic"))]
     if measured:
         lines.append("  motor 1 attenuation, dB: " + ", ".join(
-            f"{h['harmonic']}x {h['attenuation_db']['dynamic']:.0f}" + (" (aliased)" if h.get("aliased") else "")
+            f"{h.harmonic}x {h.attenuation_db['dynamic']:.0f}" + (" (aliased)" if h.aliased else "")
             for h in measured))
     elif att:
         lines.append("  motor 1 attenuation unavailable because there is no energy at its rotor lines")
-    lag = (d.get("phase_lag_deg") or {}).get("dynamic_at_median_rpm", {}).get("phase_lag_deg")
+    lag = (r.phase_lag_deg.get("dynamic_at_median_rpm") or {}).get("phase_lag_deg")
     if lag:
         lines.append("  phase lag of the dynamic cascade: " + ", ".join(f"{v:.1f} deg at {k} Hz" for k, v in lag.items()))
-    opt = (d.get("optimize") or {}).get("choice")
+    opt = None if r.optimize is None else r.optimize.choice
     if opt:
-        lines.append(f"  optimised: Q {opt['q']}, {opt['harmonics']} harmonics, residual {opt['residual_db']:.1f} dB, "
-                     f"lag {opt['phase_lag_deg']:.1f} deg")
-    for n in d.get("notes", []):
+        lines.append(f"  optimised: Q {opt.q}, {opt.harmonics} harmonics, residual {opt.residual_db:.1f} dB, "
+                     f"lag {opt.phase_lag_deg:.1f} deg")
+    for n in r.notes:
         lines.append(f"  note: {n}")
-    if d.get("exported"):
-        lines.append(f"  exported {d['exported']['target']}: {', '.join(d['exported']['files'])}")
+    if r.exported:
+        lines.append(f"  exported {r.exported.target}: {', '.join(r.exported.files)}")
     return "\n".join(lines)
+
+
+def _finite(x: float | None) -> bool:
+    return x is not None and math.isfinite(x)
 
 
 def view_text(d: dict[str, Any]) -> str:

@@ -18,7 +18,7 @@ Policy decisions (all reported in ``report["settings"]``):
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,7 +26,6 @@ import numpy as np
 
 from qlog.errors import MissingDataError
 from qlog.flight import Flight, Imu, Motors
-from qlog.jsonable import to_jsonable
 from qlog.signal.notch import bank_metrics, design_comparison, design_notch
 from qlog.signal.notch_bands import BandPower, complementary_table, fold_hz, notch_centres
 from qlog.signal.notch_kernel import notch_cascade, rpm_to_notch_freqs, smooth_rpm
@@ -37,6 +36,7 @@ from qlog.vibration.notch_replay import (
     ideal_rpm,
     replay_firmware,
 )
+from qlog.vibration.notch_result import NotchDesign, NotchHarmonic, NotchReport
 
 __all__ = ["AXES", "NotchAnalysis", "NotchSignals", "notch_analysis", "notch_report"]
 
@@ -59,6 +59,10 @@ class NotchSignals:
     f0_dynamic_hz : (N, M*H) dynamic notch centres as applied (folded), motor-major.
     f0_static_hz : (H,) static notch centres as applied.
     line_hz : (N, M*H) unfolded line frequencies h * rpm / 60 of the (stale-corrected) RPM.
+    harmonics, n_motors, q, formula : the evaluated design.
+    offset : (C,) initial level removed before filtering and added back after.
+    median_banks : form ("px4", "betaflight") -> (K, 6) second-order sections of the dynamic bank with
+        every motor at its median RPM (the bank of ``report.phase_lag_deg["dynamic_at_median_rpm"]``).
     """
 
     t_s: np.ndarray
@@ -74,6 +78,7 @@ class NotchSignals:
     q: float
     formula: str
     offset: np.ndarray = field(repr=False)
+    median_banks: Mapping[str, np.ndarray] = field(repr=False)
 
     def after_motors(self, k: int) -> np.ndarray:
         """Raw samples after all harmonics of motors 1..k are notched (thesis Fig. A.7), (N, C)."""
@@ -87,9 +92,9 @@ class NotchSignals:
 
 @dataclass(frozen=True)
 class NotchAnalysis:
-    """Result of :func:`notch_analysis`: the JSON-able ``report`` and the ``signals`` behind it."""
+    """Result of :func:`notch_analysis`: the typed ``report`` and the ``signals`` behind it."""
 
-    report: dict[str, Any]
+    report: NotchReport
     signals: NotchSignals
 
 
@@ -97,11 +102,14 @@ def _pick_imu(flight: Flight, name: str | None) -> tuple[str, Imu]:
     if name is not None:
         if name not in flight.streams:
             raise MissingDataError(f"stream {name!r} is not in the flight (has {', '.join(flight.streams)})")
-        return name, flight.streams[name]
-    for cand in ("imu", "imu_raw"):
-        if cand in flight.streams:
-            return cand, flight.streams[cand]
-    raise MissingDataError("the flight has no imu stream; the notch needs IMU samples")
+    else:
+        name = next((c for c in ("imu", "imu_raw") if c in flight.streams), None)
+        if name is None:
+            raise MissingDataError("the flight has no imu stream; the notch needs IMU samples")
+    imu = flight.streams[name]
+    if not isinstance(imu, Imu):
+        raise MissingDataError(f"stream {name!r} is a {imu.kind} stream, not IMU samples")
+    return name, imu
 
 
 def _window(flight: Flight, imu: Imu, motors: Motors) -> tuple[float, float]:
@@ -142,7 +150,7 @@ def notch_analysis(
         "betaflight" (A.4-A.5).
     rpm_smoothing_s : exponential smoothing time constant of the RPM, s (None: see module doc).
     mode : "static", "dynamic" or "both".
-    optimize : also search Q x harmonics under a phase-lag budget (``report["optimize"]``).
+    optimize : also search Q x harmonics under a phase-lag budget (``report.optimize``).
     phase_budget_deg, budget_freq_hz : the budget: cascade phase lag at ``budget_freq_hz``.
     control_freqs_hz : frequencies for the phase-lag / group-delay table.
     firmware : firmware replays to run (subset of ``("px4", "betaflight", "ardupilot")``).
@@ -152,9 +160,10 @@ def notch_analysis(
 
     Returns
     -------
-    NotchAnalysis with ``report`` (JSON-able dict: settings, variance, harmonics, phase_lag_deg,
-    complementary_filter, design_comparison, stale_esc, firmware, notes; ``onboard_replay`` when the
-    flight has ``imu_filtered`` and PX4 gyro parameters; ``optimize``) and ``signals``.
+    NotchAnalysis with ``report`` (:class:`~qlog.vibration.notch_result.NotchReport`: settings,
+    variance, harmonics, phase_lag_deg, complementary_filter, design_comparison, stale_runs, firmware,
+    notes; ``onboard_replay`` when the flight has ``imu_filtered`` and PX4 gyro parameters;
+    ``optimize``) and ``signals``.
 
     Raises
     ------
@@ -174,7 +183,7 @@ def notch_analysis(
         raise ValueError(f"firmware must be among {FIRMWARES}, got {sorted(bad_fw)}")
     imu_name, imu = _pick_imu(flight, imu_stream)
     motors = flight.streams.get("motors")
-    if motors is None or getattr(motors, "rpm", None) is None:
+    if not isinstance(motors, Motors) or motors.rpm is None:
         raise MissingDataError("the flight has no motors stream with rpm; the notch needs rotor speeds")
     t0, t1 = _window(flight, imu, motors)
     sel = (imu.t_s >= t0) & (imu.t_s <= t1)
@@ -248,18 +257,18 @@ def notch_analysis(
     med_rpm = np.median(rpm[keep], axis=0)
     seen = fold_hz(lines, fs)
     where = bands["raw"].bins(seen, bw)  # (frames, lines): the same frames for every stage
-    e_raw = bands["raw"].energy(where)
-    e_stage = {k: b.energy(where) for k, b in bands.items() if k != "raw"}
+    e_raw = np.asarray(bands["raw"].energy(where))
+    e_stage = {k: np.asarray(b.energy(where)) for k, b in bands.items() if k != "raw"}
     sub = slice(None, None, max(1, int(fs // 200)))  # medians of lines sampled at ~200 Hz
     f_med, seen_med, notch_med = (np.median(a[sub], axis=0) for a in (lines, seen, f_dyn[keep]))
     harm_rows = []
     for m in range(n_mot):
         for h in range(harmonics):
             j = m * harmonics + h
-            harm_rows.append({"motor": m + 1, "harmonic": h + 1, "f_hz_median": float(f_med[j]),
-                              "aliased": bool(f_med[j] >= fs / 2), "f_seen_hz_median": float(seen_med[j]),
-                              "notch_hz_median": float(notch_med[j]), "band_energy_raw": float(e_raw[j]),
-                              "attenuation_db": {k: _db(e_raw[j], e[j]) for k, e in e_stage.items()}})
+            harm_rows.append(NotchHarmonic(
+                motor=m + 1, harmonic=h + 1, f_hz_median=float(f_med[j]), aliased=bool(f_med[j] >= fs / 2),
+                f_seen_hz_median=float(seen_med[j]), notch_hz_median=float(notch_med[j]),
+                band_energy_raw=float(e_raw[j]), attenuation_db={k: _db(e_raw[j], e[j]) for k, e in e_stage.items()}))
 
     comp = {}
     if "accel_x" in axes and "gyro_x" in axes:
@@ -267,64 +276,60 @@ def notch_analysis(
         comp = complementary_table({k: (v[keep][:, ia], v[keep][:, ig]) for k, v in stages.items()
                                     if k in ("raw", "static", "dynamic")}, fs)
 
-    phase = _phase_table(med_rpm, mean_rpm, fs, q, harmonics, formula, control_freqs_hz, fold_aliased, fmin_fold)
+    orders = np.arange(1, harmonics + 1)
+    f_median_bank = notch_centres((med_rpm[:, None] / 60.0 * orders).ravel(), fs, fold_aliased, fmin_fold)
+    # designed once: the phase table evaluates it, the Rerun view draws it in both forms
+    banks = {form: _bank(f_median_bank, fs, q, form) for form in _FORMULAS}
+    f_static_bank = notch_centres(mean_rpm / 60.0 * orders, fs, fold_aliased, fmin_fold)
+    phase = {"static": bank_metrics(_bank(f_static_bank, fs, q, formula), fs, control_freqs_hz),
+             "dynamic_at_median_rpm": bank_metrics(banks[formula], fs, control_freqs_hz)}
     f1_list = [h * f1_median for h in range(1, harmonics + 1)] if f1_median > 0 else []
-    report: dict[str, Any] = {
-        "settings": {"q": q, "harmonics": harmonics, "formula": formula, "rpm_smoothing_s": tau,
-                     "rpm_source": src, "mode": mode, "imu_stream": imu_name, "fs_hz": fs,
-                     "window_s": [float(t[0]), float(t[-1])], "settle_s": settle_s,
-                     "band_half_width_hz": bw, "fold_aliased": fold_aliased, "fold_min_hz": fmin_fold,
-                     "static_rpm": mean_rpm, "median_rpm": [float(r) for r in med_rpm],
-                     "aliasing_policy": ("aliased harmonics notched at the folded frequency |h f - k fs|; "
-                                         "'dynamic_unfolded' drops them as every firmware does")
-                     if fold_aliased else "aliased harmonics not notched (as every firmware)"},
-        "variance": variance,
-        "harmonics": harm_rows,
-        "phase_lag_deg": phase,
-        "complementary_filter": comp,
-        "design_comparison": {
-            "bank": design_comparison(f1_list, fs, q, control_freqs_hz=control_freqs_hz),
-            "fixed_q_sweep": design_comparison([fs * r for r in (0.05, 0.1, 0.2, 0.25, 0.3, 0.4, 0.45)], fs, q,
-                                               control_freqs_hz=control_freqs_hz)},
-        "stale_esc": {"runs": [r.to_dict() for r in stale],
-                      "qlog_fallback": "from the start of a stale run the motor's RPM is predicted from the "
-                                       "healthy motors (least squares on the 20 s before the run)"},
-        "firmware": fw_info,
-        "notes": notes,
-    }
+    design = NotchDesign(
+        q=q, harmonics=harmonics, formula=formula, rpm_smoothing_s=tau, rpm_source=src, mode=mode,
+        imu_stream=imu_name, fs_hz=fs, window_s=(float(t[0]), float(t[-1])), settle_s=settle_s,
+        band_half_width_hz=bw, fold_aliased=fold_aliased, fold_min_hz=fmin_fold, static_rpm=mean_rpm,
+        median_rpm=tuple(float(r) for r in med_rpm),
+        aliasing_policy=("aliased harmonics notched at the folded frequency |h f - k fs|; "
+                         "'dynamic_unfolded' drops them as every firmware does")
+        if fold_aliased else "aliased harmonics not notched (as every firmware)")
+    onboard = None
     if "imu_filtered" in flight.streams and any(str(k).startswith("IMU_GYRO_") for k in flight.meta.params):
         from qlog.vibration.notch_onboard import replay_onboard_gyro
         raw_name = "imu_raw" if "imu_raw" in flight.streams else imu_name
-        filt = flight.streams["imu_filtered"]
-        if getattr(flight.streams[raw_name], "gyro_b_rad_s", None) is not None and filt.gyro_b_rad_s is not None:
-            onboard = replay_onboard_gyro(flight.meta.params, flight.streams[raw_name], filt, motors)
-            report["onboard_replay"] = {"raw_stream": raw_name, "filtered_stream": "imu_filtered", **onboard}
+        raw_imu, filt = flight.streams[raw_name], flight.streams["imu_filtered"]
+        if isinstance(raw_imu, Imu) and isinstance(filt, Imu) and raw_imu.gyro_b_rad_s is not None \
+                and filt.gyro_b_rad_s is not None:
+            onboard = {"raw_stream": raw_name, "filtered_stream": "imu_filtered",
+                       **replay_onboard_gyro(flight.meta.params, raw_imu, filt, motors)}
+    opt = None
     if optimize:
         from qlog.signal.notch_optimize import optimize_notch
-        report["optimize"] = optimize_notch(x, line_hz, med_rpm, fs, formula, phase_budget_deg, budget_freq_hz,
-                                            fold_aliased=fold_aliased, fold_min_hz=fmin_fold)
+        opt = optimize_notch(x, line_hz, med_rpm, fs, formula, phase_budget_deg, budget_freq_hz,
+                             fold_aliased=fold_aliased, fold_min_hz=fmin_fold)
+    report = NotchReport(
+        settings=design, variance=variance, harmonics=tuple(harm_rows), phase_lag_deg=phase,
+        complementary_filter=comp,
+        design_comparison={
+            "bank": design_comparison(f1_list, fs, q, control_freqs_hz=control_freqs_hz),
+            "fixed_q_sweep": design_comparison([fs * r for r in (0.05, 0.1, 0.2, 0.25, 0.3, 0.4, 0.45)], fs, q,
+                                               control_freqs_hz=control_freqs_hz)},
+        stale_runs=tuple(stale), firmware=fw_info, notes=tuple(notes), onboard_replay=onboard, optimize=opt)
     sig = NotchSignals(t, fs, tuple(axes), raw, filtered, f_dyn, np.asarray(f_static), line_hz, harmonics,
-                       n_mot, q, formula, offset)
-    return NotchAnalysis(to_jsonable(report), sig)
+                       n_mot, q, formula, offset, banks)
+    return NotchAnalysis(report, sig)
 
 
 def notch_report(flight: Flight, **kwargs: Any) -> dict[str, Any]:
-    """The JSON-able report of :func:`notch_analysis` (same keyword arguments)."""
-    return notch_analysis(flight, **kwargs).report
+    """The JSON of :func:`notch_analysis`'s report (same keyword arguments; :meth:`NotchReport.to_dict`)."""
+    return notch_analysis(flight, **kwargs).report.to_dict()
 
 
 def _db(e_before: float, e_after: float) -> float:
     return float(10 * np.log10(max(e_before, 1e-300) / max(e_after, 1e-300)))
 
 
-def _phase_table(med_rpm: np.ndarray, mean_rpm: float, fs: float, q: float, harmonics: int, formula: str,
-                 control_freqs_hz: Sequence[float], fold: bool, fold_min_hz: float) -> dict[str, Any]:
-    def bank(freqs: np.ndarray) -> dict:
-        f = notch_centres(freqs, fs, fold, fold_min_hz)
-        f = f[(f > 0) & (f < fs / 2)]
-        sos = design_notch(f, fs, q, form=formula) if len(f) else np.zeros((0, 6))
-        return bank_metrics(sos, fs, control_freqs_hz)
-
-    k = np.arange(1, harmonics + 1)
-    dyn = (np.asarray(med_rpm)[:, None] / 60.0 * k).ravel()
-    return {"static": bank(mean_rpm / 60.0 * k), "dynamic_at_median_rpm": bank(dyn)}
+def _bank(f0_hz: np.ndarray, fs_hz: float, q: float, form: str) -> np.ndarray:
+    """Second-order sections (K, 6) of the notches at the centres in (0, fs/2)."""
+    f = np.asarray(f0_hz, dtype=float).ravel()
+    f = f[(f > 0) & (f < fs_hz / 2)]
+    return design_notch(f, fs_hz, q, form=form) if len(f) else np.zeros((0, 6))

@@ -3,8 +3,8 @@
 ::
 
     res = compute_spectrogram(flight)             # arrays for plotting
-    report = score_spectrogram(res)               # JSON-able dict
-    report = spectrogram_report(flight)           # both in one call
+    report = score_spectrogram(res)               # SpectrogramReport (frozen; report.to_dict() is the JSON)
+    report = spectrogram_report(flight)           # both in one call, as the JSON dict
 
 Rotor frequencies come from the motors stream (frame-averaged RPM); any other source,
 such as an estimate from the spectrum itself, enters through :func:`attach_lines`.
@@ -13,16 +13,17 @@ such as an estimate from the spectrum itself, enters through :func:`attach_lines
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from qlog.errors import MissingDataError
-from qlog.flight import Flight
+from qlog.flight import Flight, Motors
 from qlog.signal.harmonic_scores import THRESHOLD_DB, score_lines, summarize_lines
 from qlog.signal.harmonics import HarmonicLines, harmonic_lines, rotor_hz_of_frames
-from qlog.signal.rpm_scale import check_rpm_scale
+from qlog.signal.rpm_scale import RpmScaleCheck, check_rpm_scale
 from qlog.signal.spectrum import Spectrogram, stamped_spectrogram
 
 AXES = {"gyro_x": ("gyro_b_rad_s", 0, "rad/s"), "gyro_y": ("gyro_b_rad_s", 1, "rad/s"),
@@ -34,6 +35,8 @@ RESOLUTION_HZ = 2.0
 MIN_SAMPLES = 64
 """The default window never holds fewer samples than this (slow IMU streams get longer windows)."""
 MIN_FRAMES = 8
+SCHEMA_VERSION = 1
+"""Version of the JSON of :meth:`SpectrogramReport.to_dict`."""
 
 
 @dataclass(frozen=True)
@@ -114,7 +117,7 @@ def compute_spectrogram(flight: Flight, axes: tuple[str, ...] | list[str] | None
     res = SpectrogramResult(spec, axes, tuple(AXES[a][2] for a in axes), stream, None, None, None, None,
                             float(rpm_scale))
     mot = flight.get(motors)
-    if mot is None or mot.kind != "motors":
+    if not isinstance(mot, Motors):
         return dataclasses.replace(res, lines_unavailable="unavailable because the flight has no motor data")
     if mot.rpm is None:
         return dataclasses.replace(res, motors=motors, lines_unavailable=(
@@ -147,58 +150,164 @@ def attach_lines(result: SpectrogramResult, rotor_hz: np.ndarray, source: str,
     return dataclasses.replace(result, lines=lines, rpm_source=source, lines_unavailable=None)
 
 
-def score_spectrogram(result: SpectrogramResult, threshold_db: float = THRESHOLD_DB) -> dict[str, Any]:
-    """JSON-able report of a :class:`SpectrogramResult`.
+@dataclass(frozen=True)
+class SpectrogramLines:
+    """Where the rotor-harmonic lines came from, or why there are none (``report["lines"]``)."""
+
+    available: bool
+    source: str | None
+    motors: str | None
+    n_motors: int | None
+    harmonics: int | None
+    rpm_scale_applied: float
+    spinning_frames: int
+    unavailable: str | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class NoiseFloor:
+    """Median background PSD of one axis and its density (None: no finite frame)."""
+
+    psd: float | None
+    density: float | None
+    unit: str
+    density_unit: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class AxisScore:
+    """One IMU axis: its noise floor and the line tables of
+    :func:`qlog.signal.harmonic_scores.summarize_lines` (empty without usable lines)."""
+
+    axis: str
+    unit: str
+    frames: int
+    noise_floor: NoiseFloor
+    harmonics: tuple[Mapping[str, Any], ...] = ()
+    groups: tuple[Mapping[str, Any], ...] = ()
+    noise_carrying: tuple[Mapping[str, Any], ...] = ()
+    rpm_scale: RpmScaleCheck | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"unit": self.unit, "frames": self.frames, "noise_floor": self.noise_floor.to_dict(),
+                "harmonics": [dict(r) for r in self.harmonics], "groups": [dict(g) for g in self.groups],
+                "noise_carrying": [dict(c) for c in self.noise_carrying],
+                "rpm_scale": None if self.rpm_scale is None else self.rpm_scale.to_dict()}
+
+
+@dataclass(frozen=True)
+class SpectrogramReport:
+    """Scored spectrogram of ``qlog spectrogram``; :meth:`to_dict` is its JSON.
+
+    Attributes
+    ----------
+    stream : IMU stream name
+    fs_hz, window_s, overlap, resolution_hz : STFT rate (Hz), window (s), overlap fraction, bin spacing (Hz)
+    frames : number of STFT frames
+    t_range_s : first and last sample time covered, s (flight clock)
+    threshold_db : level over the background at which a harmonic carries noise, dB
+    lines : origin of the rotor lines
+    rpm_scale : RPM scale check over all axes together (None without usable lines)
+    axes : one score per analysed axis, in the order analysed
+    rpm_estimate : why the rotor speeds are estimated (None when logged)
+    png, rerun : files written by the caller, if any
+    """
+
+    stream: str
+    fs_hz: float
+    window_s: float
+    overlap: float
+    resolution_hz: float
+    frames: int
+    t_range_s: tuple[float, float]
+    threshold_db: float
+    lines: SpectrogramLines
+    rpm_scale: RpmScaleCheck | None
+    axes: tuple[AxisScore, ...]
+    rpm_estimate: str | None = None
+    png: str | None = None
+    rerun: str | None = None
+
+    def axis(self, name: str) -> AxisScore:
+        """The score of axis ``name`` (KeyError if it was not analysed)."""
+        for a in self.axes:
+            if a.axis == name:
+                return a
+        raise KeyError(name)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON of ``qlog spectrogram --json`` (keys as before typed results, plus ``schema_version``)."""
+        out: dict[str, Any] = {
+            "schema_version": SCHEMA_VERSION,
+            "stream": self.stream, "fs_hz": self.fs_hz, "window_s": self.window_s, "overlap": self.overlap,
+            "resolution_hz": self.resolution_hz, "frames": self.frames, "t_range_s": list(self.t_range_s),
+            "threshold_db": self.threshold_db, "lines": self.lines.to_dict(),
+            "rpm_scale": None if self.rpm_scale is None else self.rpm_scale.to_dict(),
+            "axes": {a.axis: a.to_dict() for a in self.axes},
+        }
+        for key in ("rpm_estimate", "png", "rerun"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        return out
+
+
+def score_spectrogram(result: SpectrogramResult, threshold_db: float = THRESHOLD_DB) -> SpectrogramReport:
+    """Scored report of a :class:`SpectrogramResult`.
 
     Returns
     -------
-    dict: stream, fs_hz, window_s, overlap, resolution_hz, frames, t_range_s, threshold_db,
+    SpectrogramReport: stream, fs_hz, window_s, overlap, resolution_hz, frames, t_range_s, threshold_db,
     lines {available, source, motors, n_motors, harmonics, spinning_frames, unavailable},
     rpm_scale (all axes together, or None), and ``axes``: per axis {unit, frames, noise_floor
     {psd, density, unit}, harmonics, groups, noise_carrying, rpm_scale}; see
     :func:`qlog.signal.harmonic_scores.summarize_lines` for the tables.
     """
     s, lines = result.spectrogram, result.lines
-    usable = lines is not None and result.lines_unavailable is None
-    out: dict[str, Any] = {
-        "stream": result.stream, "fs_hz": round(s.fs_hz, 3), "window_s": round(s.window_s, 4),
-        "overlap": round(s.overlap, 3), "resolution_hz": round(s.df_hz, 4), "frames": int(s.t_s.size),
-        "t_range_s": [round(float(s.t_span_s[0, 0]), 4), round(float(s.t_span_s[-1, 1]), 4)],
-        "threshold_db": threshold_db,
-        "lines": {"available": usable, "source": result.rpm_source, "motors": result.motors,
-                  "n_motors": None if lines is None else lines.n_motors,
-                  "harmonics": None if lines is None else int(lines.harmonics.size),
-                  "rpm_scale_applied": result.rpm_scale,
-                  "spinning_frames": 0 if lines is None else int(lines.spinning.any(1).sum()),
-                  "unavailable": result.lines_unavailable},
-        "rpm_scale": None, "axes": {},
-    }
-    if usable:
-        per_axis, combined = check_rpm_scale(s.psd, s.df_hz, s.fs_hz, lines.rotor_hz,
-                                             int(lines.harmonics.size))
-        out["rpm_scale"] = combined.to_dict()
+    usable = lines if lines is not None and result.lines_unavailable is None else None
+    info = SpectrogramLines(
+        available=usable is not None, source=result.rpm_source, motors=result.motors,
+        n_motors=None if lines is None else lines.n_motors,
+        harmonics=None if lines is None else int(lines.harmonics.size), rpm_scale_applied=result.rpm_scale,
+        spinning_frames=0 if lines is None else int(lines.spinning.any(1).sum()),
+        unavailable=result.lines_unavailable)
+    combined: RpmScaleCheck | None = None
+    per_axis: list[RpmScaleCheck] = []
+    if usable is not None:
+        per_axis, combined = check_rpm_scale(s.psd, s.df_hz, s.fs_hz, usable.rotor_hz, int(usable.harmonics.size))
+    scores = []
     for j, (axis, unit) in enumerate(zip(result.axes, result.units)):
         psd = s.psd[j]
-        if usable:
-            sc = score_lines(psd, s.f_hz, lines)
-            floor, tables = sc.floor_psd, summarize_lines(sc, lines, threshold_db)
-            tables["rpm_scale"] = per_axis[j].to_dict()
+        tables: dict[str, Any] = {}
+        if usable is not None:
+            sc = score_lines(psd, s.f_hz, usable)
+            floor = sc.floor_psd
+            tables = {k: tuple(v) for k, v in summarize_lines(sc, usable, threshold_db).items()}
+            tables["rpm_scale"] = per_axis[j]
         else:
             floor = np.median(psd[:, 2:], axis=1) / np.log(2)
-            tables = {"harmonics": [], "groups": [], "noise_carrying": [], "rpm_scale": None}
         finite = floor[np.isfinite(floor)]
         f = float(np.median(finite)) if finite.size else None
-        out["axes"][axis] = {"unit": unit, "frames": int(s.t_s.size), "noise_floor": {
-            "psd": None if f is None else float(f"{f:.4g}"),
-            "density": None if f is None else float(f"{np.sqrt(f):.4g}"),
-            "unit": f"({unit})^2/Hz", "density_unit": f"{unit}/sqrt(Hz)"}, **tables}
-    return out
+        nf = NoiseFloor(psd=None if f is None else float(f"{f:.4g}"),
+                        density=None if f is None else float(f"{np.sqrt(f):.4g}"),
+                        unit=f"({unit})^2/Hz", density_unit=f"{unit}/sqrt(Hz)")
+        scores.append(AxisScore(axis, unit, int(s.t_s.size), nf, **tables))
+    return SpectrogramReport(
+        stream=result.stream, fs_hz=round(s.fs_hz, 3), window_s=round(s.window_s, 4), overlap=round(s.overlap, 3),
+        resolution_hz=round(s.df_hz, 4), frames=int(s.t_s.size),
+        t_range_s=(round(float(s.t_span_s[0, 0]), 4), round(float(s.t_span_s[-1, 1]), 4)),
+        threshold_db=threshold_db, lines=info, rpm_scale=combined, axes=tuple(scores))
 
 
 def spectrogram_report(flight: Flight, axes: tuple[str, ...] | list[str] | None = None, harmonics: int = 6,
                        window_s: float | None = None, overlap: float = 0.75, stream: str = "imu",
                        motors: str = "motors", threshold_db: float = THRESHOLD_DB,
                        rpm_scale: float = 1.0) -> dict[str, Any]:
-    """:func:`compute_spectrogram` then :func:`score_spectrogram`; the JSON of ``qlog spectrogram``."""
+    """:func:`compute_spectrogram` then :func:`score_spectrogram`, as JSON (:meth:`SpectrogramReport.to_dict`)."""
     return score_spectrogram(compute_spectrogram(flight, axes, harmonics, window_s, overlap, stream, motors,
-                                                 rpm_scale), threshold_db)
+                                                 rpm_scale), threshold_db).to_dict()

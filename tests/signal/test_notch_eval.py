@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 
@@ -10,6 +11,7 @@ import pytest
 
 from qlog.errors import MissingDataError
 from qlog.flight import Motors
+from qlog.signal.notch import bank_metrics
 from qlog.sim import simulate
 from qlog.vibration.notch_eval import AXES, notch_analysis, notch_report
 
@@ -56,7 +58,7 @@ def test_dynamic_notch_removes_every_injected_harmonic_hover(hover):
 
 
 def test_dynamic_notch_figure8_and_ranking(figure8, figure8_analysis):
-    rep = figure8_analysis.report
+    rep = figure8_analysis.report.to_dict()
     _check_injected_lines(figure8, rep)
     var = rep["variance"]
     for ax in AXES:  # thesis Table A.2: raw > static > dynamic
@@ -77,7 +79,7 @@ def test_dynamic_notch_figure8_and_ranking(figure8, figure8_analysis):
 
 
 def test_report_sections(figure8_analysis):
-    rep = figure8_analysis.report
+    rep = figure8_analysis.report.to_dict()
     json.dumps(rep, allow_nan=False)
     ph = rep["phase_lag_deg"]["dynamic_at_median_rpm"]["phase_lag_deg"]
     assert 0 < ph["10"] < ph["30"] < ph["50"]  # the latency price grows with frequency
@@ -102,7 +104,7 @@ def test_report_sections(figure8_analysis):
 
 
 def test_optimize_returns_grid_and_choice_within_budget(figure8_analysis):
-    opt = figure8_analysis.report["optimize"]
+    opt = figure8_analysis.report.to_dict()["optimize"]
     assert len(opt["grid"]) == len(opt["q_grid"]) * len(opt["harmonics_grid"])
     choice = opt["choice"]
     assert choice is not None and abs(choice["phase_lag_deg"]) <= opt["budget"]["phase_lag_deg"]
@@ -130,7 +132,7 @@ def test_stale_esc_is_reported_and_not_frozen(figure8):
     rpm[i:, 1] = rpm[i, 1]  # ESC 2 stops reporting at t = 3 s
     broken = fl.with_streams(motors=Motors(m.t_s, rpm=rpm, attrs=m.attrs))
     an = notch_analysis(broken, rpm_smoothing_s=0.03, firmware=("px4", "betaflight", "ardupilot"))
-    rep = an.report
+    rep = an.report.to_dict()
     runs = rep["stale_esc"]["runs"]
     assert [r["motor"] for r in runs] == [2] and runs[0]["t_start_s"] == pytest.approx(3.0, abs=0.01)
     assert "frozen" in rep["firmware"]["betaflight"]["stale_behaviour"]
@@ -165,7 +167,7 @@ def test_real_px4_sitl_ulog(real):
     from qlog.io import load
     fl = load(real("ulog/px4_sitl_quad_flight_sample_px4_events.ulg"))
     an = notch_analysis(fl, optimize=True)
-    rep = an.report
+    rep = an.report.to_dict()
     json.dumps(rep, allow_nan=False)
     s = rep["settings"]
     # SITL: 250 Hz IMU, esc_status RPM at 4 Hz, airborne segment only; lines from ~2850 RPM (47.5 Hz)
@@ -188,3 +190,43 @@ def test_real_px4_sitl_ulog(real):
     assert all(ax["correlation"] > 0.95 for ax in ob["axes"].values())
     assert rep["firmware"]["px4"]["settings_source"] == "qlog-equivalent of the design"  # DNF_EN = 0 in the log
     assert rep["optimize"]["choice"] is not None
+
+
+def test_report_is_frozen_typed_and_its_json_keeps_the_keys(figure8_analysis):
+    rep = figure8_analysis.report
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        rep.notes = ()
+    d = rep.to_dict()
+    assert list(d) == ["schema_version", "settings", "variance", "harmonics", "phase_lag_deg", "complementary_filter",
+                       "design_comparison", "stale_esc", "firmware", "notes", "optimize"]
+    assert d["schema_version"] == 1
+    assert d["settings"]["median_rpm"] == list(rep.settings.median_rpm)
+    assert d["settings"]["window_s"] == list(rep.settings.window_s)
+    assert [(h["motor"], h["harmonic"]) for h in d["harmonics"]] == [(h.motor, h.harmonic) for h in rep.harmonics]
+    assert rep.optimize is not None and rep.optimize.choice is not None
+    assert d["optimize"]["choice"] == dataclasses.asdict(rep.optimize.choice)
+    json.dumps(d, allow_nan=False)
+
+
+def test_the_median_rpm_bank_is_designed_once(figure8_analysis):
+    # the bank whose phase lag the report gives is the one the Rerun view draws, in both forms
+    rep, sig = figure8_analysis.report, figure8_analysis.signals
+    assert set(sig.median_banks) == {"px4", "betaflight"}
+    own = bank_metrics(sig.median_banks[rep.settings.formula], sig.fs_hz, (10.0, 30.0, 50.0))
+    assert own == rep.phase_lag_deg["dynamic_at_median_rpm"]
+    assert all(len(sos) == len(sig.median_banks["px4"]) for sos in sig.median_banks.values())
+
+
+def test_notch_settings_come_from_the_typed_report(figure8_analysis):
+    from qlog.app.vibration import notch_settings
+    rep = figure8_analysis.report
+    choice = rep.optimize.choice
+    s = notch_settings(rep, source="figure8")
+    assert (s.q, s.harmonics) == (choice.q, choice.harmonics)
+    assert s.fs_hz == rep.settings.fs_hz and s.source == "figure8" and s.mode == "both"
+    assert s.n_motors == len(rep.settings.median_rpm) and s.formula == rep.settings.formula
+    assert s.rotor_hz_median == pytest.approx(np.median(rep.settings.median_rpm) / 60.0)
+    assert s.static_f0_hz == pytest.approx([k * rep.settings.static_rpm / 60.0 for k in range(1, choice.harmonics + 1)])
+    assert s.rpm_smoothing_tau_s == pytest.approx(0.03)
+    plain = notch_settings(dataclasses.replace(rep, optimize=None))
+    assert (plain.q, plain.harmonics) == (rep.settings.q, rep.settings.harmonics)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -14,7 +15,12 @@ from qlog.signal.harmonic_scores import THRESHOLD_DB
 from qlog.signal.harmonics import fold_frequency
 from qlog.sim import simulate
 from qlog.sim.sensors import Vibration, rotor_angle
-from qlog.vibration.spectrogram import compute_spectrogram, spectrogram_report
+from qlog.vibration.spectrogram import (
+    SpectrogramReport,
+    compute_spectrogram,
+    score_spectrogram,
+    spectrogram_report,
+)
 
 
 def harmonic_power(res, axis: str) -> np.ndarray:
@@ -239,3 +245,24 @@ def test_real_ulog_with_a_10_hz_imu_cannot_score_any_line(real):
     assert rep["fs_hz"] == pytest.approx(9.6, abs=0.1)
     assert all(g["aliased"] and g["frames"] == 0 and g["snr_db"] is None for g in e["groups"])
     assert rep["rpm_scale"]["verdict"] == "no_lines"
+
+
+def test_report_is_frozen_typed_and_its_json_keeps_the_keys(hover):
+    res = compute_spectrogram(hover.flight, axes=("gyro_x", "accel_y"))
+    rep = score_spectrogram(res)
+    assert isinstance(rep, SpectrogramReport) and rep.lines.available
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        rep.frames = 0
+    d = rep.to_dict()
+    assert list(d) == ["schema_version", "stream", "fs_hz", "window_s", "overlap", "resolution_hz", "frames",
+                       "t_range_s", "threshold_db", "lines", "rpm_scale", "axes"]
+    assert d["schema_version"] == 1 and list(d["axes"]) == ["gyro_x", "accel_y"]
+    assert d == spectrogram_report(hover.flight, axes=["gyro_x", "accel_y"])
+    acc = rep.axis("accel_y")
+    assert list(d["axes"]["accel_y"]) == ["unit", "frames", "noise_floor", "harmonics", "groups", "noise_carrying",
+                                          "rpm_scale"]
+    assert d["axes"]["accel_y"]["noise_floor"]["density"] == acc.noise_floor.density
+    assert acc.rpm_scale is not None and d["axes"]["accel_y"]["rpm_scale"] == acc.rpm_scale.to_dict()
+    assert d["lines"]["n_motors"] == rep.lines.n_motors == 4
+    with pytest.raises(KeyError):
+        rep.axis("gyro_z")
