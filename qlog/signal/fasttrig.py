@@ -95,6 +95,14 @@ def sin_approx(x: np.ndarray | float) -> np.ndarray:
     xa = np.asarray(x)
     dt = _work_dtype(xa)
     v = xa.astype(dt, copy=True)
+    # float32 constants for float32 input, so that the arithmetic stays in the input's precision
+    pi: float | np.float32
+    two_pi: float | np.float32
+    half_pi: float | np.float32
+    c3: float | np.float32
+    c5: float | np.float32
+    c7: float | np.float32
+    c9: float | np.float32
     if dt == np.float32:
         pi, two_pi, half_pi = PI_F32, _TWO_PI_32, _HALF_PI_32
         c3, c5, c7, c9 = _C3_32, _C5_32, _C7_32, _C9_32

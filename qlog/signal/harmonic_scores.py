@@ -187,8 +187,8 @@ def summarize_lines(scores: LineScores, lines: HarmonicLines, threshold_db: floa
     _, m_n, k_n = lines.f_hz.shape
     labels = motor_labels or list(range(1, m_n + 1))
     act = lines.spinning
-    spin_any = act.any(1)
-    groups = []
+    spin_any = np.asarray(act.any(1))
+    groups: list[dict[str, Any]] = []
     for k in range(k_n):
         scored = np.isfinite(scores.group_snr_db[:, k])
         fk = np.where(act, lines.f_hz[:, :, k], np.nan)[spin_any]
@@ -202,13 +202,13 @@ def summarize_lines(scores: LineScores, lines: HarmonicLines, threshold_db: floa
             "f_hz_median": _round(_median(fk)), "f_true_hz_median": _round(_median(ft)),
             "f_hz_range": [_round(float(np.nanmin(fk))), _round(float(np.nanmax(fk)))]
             if np.isfinite(fk).any() else None,
-            "aliased": _share(lines.aliased[:, :, k].any(1), spin_any) >= MIN_FRACTION,
+            "aliased": _share(np.asarray(lines.aliased[:, :, k].any(1)), spin_any) >= MIN_FRACTION,
             "snr_db": _round(snr), "power": _sig(_median(scores.group_power[scored, k])),
             "band_hz": _round(_median(scores.group_band_hz[scored, k])),
             "carries_noise": None if snr is None else bool(snr >= threshold_db),
             "overlaps_harmonics": crossing, "frames": int(scored.sum()),
         })
-    rows = []
+    rows: list[dict[str, Any]] = []
     for m in range(m_n):
         spin = act[:, m]
         for k in range(k_n):
@@ -239,8 +239,7 @@ def summarize_lines(scores: LineScores, lines: HarmonicLines, threshold_db: floa
                                        if _crosses(scores.overlap[:, a], k, h, lines, spin)],
                 "frames": int(scored.sum()),
             })
-    carrying = [_carrier(g, [r for r in rows if r["harmonic"] == g["harmonic"]]) for g in groups]
-    carrying = [c for c in carrying if c]
+    carrying = [c for g in groups if (c := _carrier(g, [r for r in rows if r["harmonic"] == g["harmonic"]]))]
     return {"harmonics": rows, "groups": groups,
             "noise_carrying": sorted(carrying, key=lambda c: -c["snr_db"])}
 
@@ -271,7 +270,7 @@ def _share(flag: np.ndarray, frames: np.ndarray) -> float:
 def _crosses(row: np.ndarray, k: int, harmonic: int, lines: HarmonicLines, frames: np.ndarray) -> bool:
     k_n = lines.f_hz.shape[2]
     cols = [b for b in range(row.shape[1]) if int(lines.harmonics[b % k_n]) == harmonic and b % k_n != k]
-    return _share(row[:, cols].any(1), frames) >= MIN_FRACTION
+    return _share(np.asarray(row[:, cols].any(1)), frames) >= MIN_FRACTION
 
 
 def _sig(x: float | None, digits: int = 4) -> float | None:

@@ -99,7 +99,7 @@ class BandPower:
 
     def line_energy(self, f_line_hz: np.ndarray, band_hz: float) -> float:
         """Power within ``band_hz`` of the line (N,) Hz, summed over frames (see :meth:`bins`)."""
-        return self.energy(self.bins(f_line_hz, band_hz))
+        return float(np.sum(self.energy(self.bins(f_line_hz, band_hz))))
 
 
 def complementary_variance(w: float, sigma1_sq: float, sigma2_sq: float) -> float:

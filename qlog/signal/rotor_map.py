@@ -15,7 +15,7 @@ on its other flights.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -94,7 +94,7 @@ def map_degree(command_norm: np.ndarray) -> int:
 
 def fit_command_map(command_norm: np.ndarray, rotor_hz: np.ndarray, voltage_v: np.ndarray | None = None,
                     degree: int | None = None, v_ref_v: float | None = None,
-                    motor_gain: np.ndarray | None = None, source: str = "") -> CommandFrequencyMap:
+                    motor_gain: np.ndarray | Sequence[float] | None = None, source: str = "") -> CommandFrequencyMap:
     """Least-squares fit of :class:`CommandFrequencyMap` to (command, frequency) points.
 
     Two passes: a fit, then a refit without the points whose residual exceeds 3.5 scaled MADs

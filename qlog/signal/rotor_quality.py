@@ -73,7 +73,10 @@ def pick_branch(s: dict[str, Any], fs_hz: float,
             picks[name] = refine(float(grid[fi]), float(gammas[gi]))
     low, high = picks.get("low"), picks.get("high")
     if low is None or high is None:
-        f_ref, gamma, _ = low or high
+        only = low if low is not None else high
+        if only is None:
+            raise ValueError("the map search has no frequency grid")
+        f_ref, gamma, _ = only
         return f_ref, gamma, {"alias_margin_db": None, "alias_ambiguous": False, "other_branch": None}
     margin = max(0.02 * max(low[2], high[2], 0.0), 0.05)
     chosen, other = (high, low) if high[2] > low[2] + margin else (low, high)
@@ -139,7 +142,7 @@ def assess_quality(spec: LineSpectrum, rotor_hz: np.ndarray, spinning: np.ndarra
         reasons.append(f"only {100 * frac:.0f}% of the {n} spinning frames show the fundamental >= "
                        f"{fundamental_db:g} dB and harmonics {list(harmonics[1:])} >= {confirm_db:g} dB over the "
                        "background at the tracked lines")
-    if label == "good" and (map_residual_rel or 0.0) > 0.05:
+    if label == "good" and map_residual_rel is not None and map_residual_rel > 0.05:
         label = "fair"
         reasons.append(f"the command map leaves a {100 * map_residual_rel:.1f}% residual")
     if search.get("alias_ambiguous") and label != "none":

@@ -180,8 +180,8 @@ def comb_score(spec: LineSpectrum, rows: np.ndarray, f0_hz: np.ndarray, harmonic
     score = tot / len(harmonics)
     if subharmonic_weight:
         sub = np.zeros_like(score)
-        for k in HALF_MULTIPLES:
-            d = line_db(spec, rows, k * f0, prominence)
+        for mult in HALF_MULTIPLES:
+            d = line_db(spec, rows, mult * f0, prominence)
             sub += np.nan_to_num(np.minimum(d, cap_db) if cap_db is not None else d)
         score = score - subharmonic_weight * sub / len(HALF_MULTIPLES)
     return np.where(cnt > 0, score, 0.0)

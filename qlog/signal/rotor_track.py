@@ -60,9 +60,9 @@ def search_power_map(spec: LineSpectrum, rows: np.ndarray, command: np.ndarray, 
         for table, acc in ((h, out), (h0, out0)):
             v = table[r_idx, i0] * (1.0 - w) + table[r_idx, i0 + 1] * w
             acc[gi] = np.where(ok, v, 0.0).sum(axis=(0, 1)) / n
-    gi, fi = np.unravel_index(int(np.argmax(out)), out.shape)
+    g_best, f_best = np.unravel_index(int(np.argmax(out)), out.shape)
     return {"f_grid": grid, "gammas": gammas, "J": out, "J_comb": out0, "c_ref": c_ref,
-            "f_ref": float(grid[fi]), "gamma": float(gammas[gi]), "J_best": float(out[gi, fi])}
+            "f_ref": float(grid[f_best]), "gamma": float(gammas[g_best]), "J_best": float(out[g_best, f_best])}
 
 
 def track_group_scale(spec: LineSpectrum, f_pred_hz: np.ndarray, harmonics: tuple[int, ...],

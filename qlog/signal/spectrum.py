@@ -7,7 +7,7 @@ variance: white noise of density ``d`` unit/sqrt(Hz) reads ``d**2`` everywhere.
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.signal import ShortTimeFFT, get_window, welch
@@ -38,7 +38,7 @@ class Spectrogram:
     nperseg: int
     hop: int
     window: str = WINDOW
-    t_span_s: np.ndarray | None = None
+    t_span_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
     @property
     def df_hz(self) -> float:

@@ -224,9 +224,11 @@ def replay_betaflight_gyro(
             notes.append("dynamic notch: centre per axis = strongest peak of the replayed signal in its range "
                          f"({DYN_NOTCH_FRAME_S * 1e3:.0f} ms frames), not Betaflight's FFT tracker")
         else:
-            have = motors is not None and motors.rpm is not None
-            f0 = np.mean(motors.rpm, axis=1) / 60.0 if have else np.full(len(t), lo)
-            centres = np.repeat(np.interp(t, motors.t_s if have else t, f0)[:, None], 3, axis=1)
+            if motors is not None and motors.rpm is not None:
+                t_f0, f0 = motors.t_s, np.mean(motors.rpm, axis=1) / 60.0
+            else:
+                t_f0, f0 = t, np.full(len(t), lo)
+            centres = np.repeat(np.interp(t, t_f0, f0)[:, None], 3, axis=1)
             notes.append("dynamic notch: centre = mean estimated rotor fundamental, not Betaflight's FFT tracker")
         centres = np.clip(centres, lo, hi)
         c8 = np.stack([np.interp(t8, t, centres[:, a]) for a in range(3)], 1)
@@ -256,8 +258,8 @@ def replay_betaflight_gyro(
 
 def _quantisation_floor(a: np.ndarray, b: np.ndarray) -> float | None:
     """RMS difference two independent roundings to the logs' step would leave: step sqrt(2 / 12)."""
-    steps = [np.diff(np.unique(v.ravel())) for v in (a, b)]
-    steps = [float(d[d > 0].min()) for d in steps if np.any(d > 0)]
+    diffs = [np.diff(np.unique(v.ravel())) for v in (a, b)]
+    steps = [float(d[d > 0].min()) for d in diffs if np.any(d > 0)]
     return float(max(steps) * np.sqrt(2.0 / 12.0)) if steps else None
 
 

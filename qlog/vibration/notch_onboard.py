@@ -120,7 +120,7 @@ def replay_onboard_gyro(
     best_lag, best_c = 0, -np.inf
     for lag in range(-max_lag, max_lag + 1):
         idx = np.clip(idx0 - lag, 0, len(t) - 1)
-        c = np.mean([_corr(y[idx, a], g_on[:, a]) for a in range(3)])
+        c = float(np.mean([_corr(y[idx, a], g_on[:, a]) for a in range(3)]))
         if c > best_c + 1e-12:
             best_lag, best_c = lag, c
     idx = np.clip(idx0 - best_lag, 0, len(t) - 1)

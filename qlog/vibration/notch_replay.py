@@ -79,6 +79,8 @@ def detect_stale(motors: Motors, min_s: float = STALE_MIN_S) -> list[StaleRun]:
         return []
     changed = np.concatenate([[True], np.any(np.diff(motors.rpm, axis=0) != 0, axis=1)])
     m = motors.take(np.flatnonzero(changed)) if not changed.all() else motors
+    if not isinstance(m, Motors):
+        raise TypeError(f"Stream.take turned Motors into {type(m).__name__}")
     runs = []
     for r in stale_channels(m, min_s):
         # the run lasts until the channel changes again (or the stream ends)

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from qlog.errors import Issue, MissingDataError
-from qlog.flight import Flight, Motors
+from qlog.flight import Battery, Flight, Imu, Motors
 from qlog.signal.harmonics import frame_average
 from qlog.signal.rotor_map import CommandFrequencyMap, fit_command_map, map_degree
 from qlog.signal.rotor_quality import (
@@ -133,13 +133,12 @@ class RotorEstimate:
                 "method": self.method, "settings": self.settings}
 
 
-def _imu_matrix(flight: Flight, stream: str, axes: tuple[str, ...] | None) -> tuple[Any, np.ndarray, list[str]]:
+def _imu_matrix(flight: Flight, stream: str, axes: tuple[str, ...] | None) -> tuple[Imu, np.ndarray, list[str]]:
     imu = flight.get(stream)
-    if imu is None or imu.kind != "imu":
+    if not isinstance(imu, Imu):
         raise MissingDataError(f"the flight has no IMU stream {stream!r} (streams: {', '.join(flight.streams)})")
     cols, names = [], []
-    for fld, pre in (("gyro_b_rad_s", "gyro"), ("accel_b_m_s2", "accel")):
-        a = getattr(imu, fld)
+    for a, pre in ((imu.gyro_b_rad_s, "gyro"), (imu.accel_b_m_s2, "accel")):
         if a is None:
             continue
         for j, ax in enumerate("xyz"):
@@ -200,7 +199,7 @@ def estimate_rotor_frequencies(
     """
     imu, x, axis_names = _imu_matrix(flight, stream, axes)
     mot = flight.get(motors)
-    if mot is None or mot.kind != "motors" or mot.command_norm is None:
+    if not isinstance(mot, Motors) or mot.command_norm is None:
         raise MissingDataError(f"the flight has no motors stream {motors!r} with command_norm "
                                "to guide the rotor-frequency estimate")
     harmonics = (1,) + tuple(int(k) for k in harmonics_confirm if int(k) > 1)
@@ -245,11 +244,12 @@ def estimate_rotor_frequencies(
         rows = np.flatnonzero(spinning.any(1))
         rows = rows[:: max(1, int(np.ceil(rows.size / MAX_SEARCH_FRAMES)))]
         s = search_power_map(spec, rows, c[rows], scale[rows], (lo, hi), harmonics)
+        c_ref = float(s["c_ref"])
         f_ref, gamma, alias = pick_branch(s, fs, lambda f, g: refine_power_map(
-            spec, rows, c[rows], scale[rows], s["c_ref"], f, g, harmonics))
-        search = {"f_ref_hz": round(f_ref, 2), "gamma": round(gamma, 3), "c_ref": round(s["c_ref"], 4),
+            spec, rows, c[rows], scale[rows], c_ref, f, g, harmonics))
+        search = {"f_ref_hz": round(f_ref, 2), "gamma": round(gamma, 3), "c_ref": round(c_ref, 4),
                   **alias, **search_margins(s, f_ref, gamma)}
-        f_pred = f_ref * (c / s["c_ref"]) ** gamma * scale[:, None]
+        f_pred = f_ref * (c / c_ref) ** gamma * scale[:, None]
         rho, _ = track_group_scale(spec, f_pred, harmonics, delta=0.12)
         kappa = refine_motor_gains(spec, rho[:, None] * f_pred, harmonics)
         f1 = rho[:, None] * f_pred * kappa
@@ -286,7 +286,7 @@ def _voltage(flight: Flight, battery: str | None, spec: LineSpectrum, spinning: 
     if battery is None or (command_map is not None and command_map.v_ref_v is None):
         return None, ones
     b = flight.get(battery)
-    if b is None or b.kind != "battery" or getattr(b, "voltage_v", None) is None or len(b) < 2:
+    if not isinstance(b, Battery) or b.voltage_v is None or len(b) < 2:
         return None, ones
     v = frame_average(b.t_s, b.voltage_v[:, None], spec.t_span_s)[0][:, 0]
     ok = np.isfinite(v) & (v > 0)
@@ -308,7 +308,7 @@ def with_estimated_motors(flight: Flight, estimate: RotorEstimate, name: str = "
     Issue saying why.
     """
     where = f"{estimate.motors}.rpm"
-    if estimate.label == "none":
+    if estimate.label == "none" or estimate.command_map is None:
         return flight.add_issues(Issue("rpm_estimate", "rotor frequencies could not be estimated from the "
                                        f"{estimate.stream} spectrum: {estimate.quality.get('reason')}", where))
     info = {"rpm_source": "estimated", "quality": estimate.label, "method": estimate.method,
@@ -320,7 +320,7 @@ def with_estimated_motors(flight: Flight, estimate: RotorEstimate, name: str = "
     streams = {name: Motors(estimate.t_s, rpm=rpm, command_norm=np.nan_to_num(estimate.command, nan=0.0),
                             attrs=info)}
     mot = flight.get(estimate.motors)
-    if fill_motors and mot is not None and mot.rpm is None and mot.command_norm is not None:
+    if fill_motors and isinstance(mot, Motors) and mot.rpm is None and mot.command_norm is not None:
         volt = None
         if estimate.voltage_v is not None:
             volt = np.interp(mot.t_s, estimate.t_s, estimate.voltage_v)

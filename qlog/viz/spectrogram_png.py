@@ -4,13 +4,21 @@ from __future__ import annotations
 
 import io
 import os
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from qlog.atomic import write_bytes_atomic
+from qlog.signal.harmonics import HarmonicLines
 from qlog.signal.spectrum import to_db
 from qlog.vibration.spectrogram import SpectrogramResult
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+    from matplotlib.patheffects import AbstractPathEffect
 
 MOTOR_COLOURS = ("#00e5ff", "#ff4fd8", "#b6ff3b", "#ffb000", "#ff3b3b", "#8f7dff", "#ffffff", "#3bff9d")
 DYNAMIC_RANGE_DB = 60.0
@@ -61,7 +69,7 @@ def write_spectrogram_png(result: SpectrogramResult, path: str | os.PathLike,
     hop_s = s.hop / s.fs_hz
     t_edges, cells = _frame_edges(s.t_s, s.t_span_s, hop_s)
     f_edges = np.concatenate([s.f_hz - s.df_hz / 2, [s.f_hz[-1] + s.df_hz / 2]]).clip(0, nyq)
-    show = lines is not None and result.lines_unavailable is None
+    shown = lines if result.lines_unavailable is None else None
 
     fig = Figure(figsize=(11.0, 1.0 + 2.7 * len(axes)), dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
@@ -80,12 +88,12 @@ def write_spectrogram_png(result: SpectrogramResult, path: str | os.PathLike,
         fig.colorbar(mesh, ax=ax, pad=0.01, label=f"PSD, dB re ({_pretty(unit)})²/Hz")
         ax.set_ylim(0, f_top)
         ax.set_ylabel(f"{name}\nfrequency (Hz)")
-        if show:
-            _draw_lines(ax, lines, f_top, outline)
+        if shown is not None:
+            _draw_lines(ax, shown, f_top, outline)
     panels[-1].set_xlabel("time (s)")
     panels[0].set_xlim(t_edges[0], t_edges[-1])
-    if show:
-        n = lines.n_motors
+    if shown is not None:
+        n = shown.n_motors
         handles = [Line2D([], [], color=MOTOR_COLOURS[m % len(MOTOR_COLOURS)], lw=1.6, label=f"motor {m + 1}")
                    for m in range(n)]
         handles += [Line2D([], [], color="0.3", lw=1.4, ls="-", label="k × rpm/60"),
@@ -96,14 +104,14 @@ def write_spectrogram_png(result: SpectrogramResult, path: str | os.PathLike,
                        transform=panels[0].transAxes,
                        va="top", ha="left", fontsize=9, color="white", path_effects=outline)
     if title is None:
-        src = f"; lines from {result.rpm_source}" if show else ""
+        src = f"; lines from {result.rpm_source}" if shown is not None else ""
         title = (f"IMU stream '{result.stream}' spectrogram: fs = {s.fs_hz:.0f} Hz, Hann {s.window_s:.3g} s "
                  f"({s.df_hz:.2g} Hz bins), {s.overlap:.0%} overlap{src}")
     fig.suptitle(title, fontsize=10, x=0.01, ha="left")
     return _save(fig, Path(path))
 
 
-def _draw_lines(ax, lines, f_top: float, outline) -> None:
+def _draw_lines(ax: Axes, lines: HarmonicLines, f_top: float, outline: Sequence[AbstractPathEffect]) -> None:
     t = lines.t_s
     m_n, k_n = lines.n_motors, lines.harmonics.size
     for m in range(m_n):
@@ -123,14 +131,14 @@ def _draw_lines(ax, lines, f_top: float, outline) -> None:
     if i is None:
         return
     for k in range(k_n):
-        f = np.nanmean(np.where(lines.spinning[i], lines.f_hz[i, :, k], np.nan))
-        if np.isfinite(f) and f <= f_top:
+        f_label = float(np.nanmean(np.where(lines.spinning[i], lines.f_hz[i, :, k], np.nan)))
+        if np.isfinite(f_label) and f_label <= f_top:
             tag = f"{lines.harmonics[k]}×" + (" alias" if lines.aliased[i, :, k].any() else "")
-            ax.annotate(tag, (t[i], f), xytext=(-2, 3), textcoords="offset points", fontsize=7, color="white",
+            ax.annotate(tag, (t[i], f_label), xytext=(-2, 3), textcoords="offset points", fontsize=7, color="white",
                         ha="right", va="bottom", path_effects=outline)
 
 
-def _label_frame(lines) -> int | None:
+def _label_frame(lines: HarmonicLines) -> int | None:
     """The last frame at a typical rotor speed (labels there do not bunch up as on spool-down)."""
     spin = lines.spinning.any(1)
     if not spin.any():
@@ -145,7 +153,7 @@ def _pretty(unit: str) -> str:
     return unit.replace("^2", "²")
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return write_bytes_atomic(path, buf.getbuffer())
