@@ -35,7 +35,7 @@ def main() -> None:
     rep = run_gap(flight, res.vehicle)
     t_gap = time.perf_counter() - t
     print(f"baseline qlog.load: {t_load:.2f} s")
-    print(f"run_gap: {t_gap:.1f} s  ({rep.extra['model_evaluations']} model evaluations)")
+    print(f"run_gap: {t_gap:.1f} s  ({rep.model_evaluations} model evaluations)")
     print(f"ratio run_gap / load: {t_gap / max(t_load, 1e-9):.1f}x;  run_gap / flight duration: {t_gap / (60 * minutes):.3f}")
     print("named:", [(e.name, e.parameters) for e in rep.effects])
 

@@ -10,6 +10,7 @@ from qlog.export import export_c, load_model
 from qlog.fit.pipeline import apply_model, fit_flights, split_masks
 from qlog.models import BayesianLinearRegression, SparseSpectrumGP
 from qlog.sim import simulate
+from qlog.viz.fit_png import write_fit_png
 
 QUAD = {"quadratic_drag": {"c": [0.05, 0.05, 0.02]}}
 LIN = {"linear_drag": {"d": [0.4, 0.4, 0.1]}}
@@ -163,7 +164,7 @@ def test_missing_odometry_asks_for_velocity(fast8):
 
 
 def test_png_report(fits, tmp_path):
-    p = fits["ssgpr"].write_png(tmp_path / "fit.png")
+    p = write_fit_png(fits["ssgpr"], tmp_path / "fit.png")
     assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 20_000
     assert [q.name for q in tmp_path.iterdir()] == ["fit.png"]
 

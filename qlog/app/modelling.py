@@ -1,7 +1,12 @@
-"""Library entry points behind ``qlog fit`` and ``qlog export``."""
+"""Library entry points behind ``qlog fit``, ``qlog export`` and ``qlog gap``.
+
+The analyses (:mod:`qlog.fit`, :mod:`qlog.gap`) return typed results; here their files are
+written: model.json, the PNGs (:mod:`qlog.viz`) and the Rerun parts.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -22,7 +27,10 @@ def fit(flights: Sequence[Flight], vehicle: Vehicle | None, target: str = "accel
     if out is not None:
         out_d["model_file"] = str(res.save(out))
     if png is not None:
-        out_d["png"] = str(res.write_png(png))
+        from qlog.atomic import output_errors
+        from qlog.viz.fit_png import write_fit_png
+        with output_errors(png):
+            out_d["png"] = str(write_fit_png(res, png))
     if rerun is not None:
         from qlog.viz.rerun_log import new_recording, write_recording
         from qlog.viz.rerun_pipelines import log_model_prediction
@@ -53,24 +61,22 @@ def export_model(model_path: str | Path, c_dir: str | Path | None = None, prefix
 def gap(flight: Flight, vehicle: Vehicle, max_effects: int = 3, holdout: float = 0.3,
         out_dir: str | Path | None = None, png: bool = False, rerun: str | Path | None = None,
         seed: int = 0, recording_id: str | None = None) -> dict[str, Any]:
-    """``qlog gap``: name the missing effects, fit them, write vehicle.fitted.toml; held-out evidence."""
-    from qlog.gap import run_gap
-    rep = run_gap(flight, vehicle, max_effects=max_effects, holdout=holdout, out_dir=out_dir, png=png, seed=seed)
-    d = rep.to_dict()
+    """``qlog gap``: name the missing effects, fit them, write vehicle.fitted.toml; held-out evidence.
+
+    ``png`` writes gap_residuals.png, gap_openloop.png and gap_ladder.png into ``out_dir`` (none
+    without an ``out_dir``); ``rerun`` adds the residuals before/after and the named effects.
+    """
+    from qlog.gap import analyse_gap
+    an = analyse_gap(flight, vehicle, max_effects=max_effects, holdout=holdout, out_dir=out_dir, seed=seed)
+    report = an.report
+    if png and out_dir is not None:
+        from qlog.viz.gap_png import write_gap_pngs
+        report = dataclasses.replace(report, png=tuple(str(p) for p in write_gap_pngs(out_dir, an)))
+    d = report.to_dict()
     if rerun is not None:
-        d["rerun"] = _log_gap_rerun(flight, rep, d, rerun, recording_id)
+        from qlog.viz.rerun_log import new_recording, write_recording
+        from qlog.viz.rerun_pipelines import log_gap
+        s = an.series
+        rec = log_gap(new_recording(flight, recording_id), s.t_s, s.before, s.after, d["effects"])
+        d["rerun"] = str(write_recording(rerun, rec, append=True)["path"])
     return d
-
-
-def _log_gap_rerun(flight: Flight, rep: Any, d: dict[str, Any], path: str | Path,
-                   recording_id: str | None = None) -> str | None:
-    """Residuals before/after and the named effects as a Rerun part, where the report carries the series."""
-    series = getattr(rep, "series", None) or {}
-    t = series.get("t_s")
-    before, after = series.get("before"), series.get("after")
-    if t is None or before is None or after is None:
-        return None
-    from qlog.viz.rerun_log import new_recording, write_recording
-    from qlog.viz.rerun_pipelines import log_gap
-    rec = log_gap(new_recording(flight, recording_id), t, before, after, d.get("effects", []))
-    return str(write_recording(path, rec, append=True)["path"])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 
@@ -140,7 +141,9 @@ def _vec(v: Any, nd: int = 3) -> str:
     return "[" + ", ".join("n/a" if x is None else f"{x:.{nd}f}" for x in v) + "]"
 
 
-def gap_text(d: dict[str, Any]) -> str:
+def gap_text(d: Mapping[str, Any]) -> str:
+    """The one text rendering of a gap result (:meth:`qlog.gap.GapReport.to_dict`): held-out gap per
+    channel, the named effects with their parameters, what is not identifiable or left over."""
     lines = ["sim-vs-real gap (held-out RMS; m/s^2 translational, rad/s^2 rotational):"]
     for ch, g in (d.get("gap") or {}).items():
         if g is None:

@@ -28,7 +28,6 @@ Model decisions (thesis 6.4, Table 6.3):
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +39,7 @@ from qlog.dynamics.target_sources import hold_last
 from qlog.dynamics.targets import Targets, build_targets
 from qlog.errors import MissingDataError
 from qlog.fit import report as rep
-from qlog.fit.observers import replay_observer
+from qlog.fit.observers import ObserverResult, replay_observer
 from qlog.flight import Flight
 from qlog.models import BayesianLinearRegression, FeatureSpec, SparseSpectrumGP
 from qlog.vehicle import Vehicle
@@ -63,10 +62,10 @@ class FitResult:
     train, holdout : per flight, boolean masks (N_i,) over ``targets[i]``
     mean, std : per flight, the model's predictive mean and std (N_i, 3)
     observer : per flight, the replayed observer estimate on the target grid (N_i, 3), or None
-    report : the JSON-able figures (:meth:`to_dict`)
+    report : the figures (:meth:`to_dict` is their JSON); the PNG is :func:`qlog.viz.fit_png.write_fit_png`
     """
 
-    model: Any
+    model: BayesianLinearRegression | SparseSpectrumGP
     spec: FeatureSpec
     targets: tuple[Targets, ...]
     train: tuple[np.ndarray, ...]
@@ -74,29 +73,22 @@ class FitResult:
     mean: tuple[np.ndarray, ...]
     std: tuple[np.ndarray, ...]
     observer: tuple[np.ndarray | None, ...]
-    report: Mapping[str, Any]
+    report: rep.FitReport
 
     def to_dict(self) -> dict[str, Any]:
         """``{"target", "model", "holdout": {"rms_before", "rms_after", ...}, "train": {...},
-        "hyperparameters", "calibration", "baselines", "target_construction", ...}`` (a deep copy)."""
-        return copy.deepcopy(dict(self.report))
+        "hyperparameters", "calibration", "baselines", "target_construction", ..., "schema_version"}``."""
+        return {**self.report.to_dict(), "schema_version": rep.SCHEMA_VERSION}
 
     def save(self, path: str | Path) -> Path:
         """Write ``model.json`` via :func:`qlog.export.save_model` (spec, target and this report as meta)."""
         from qlog.export import save_model
         r = self.report
-        stem = "accel_disturbance" if r["target"] == "accel" else "ang_accel_disturbance"
-        f, u = ("w" if r["frame"] == "world" else "b"), ("m_s2" if r["target"] == "accel" else "rad_s2")
-        target = {"name": f"{stem}_{f}_{u}", "unit": r["unit"], "frame": r["frame"],
-                  "components": [f"{stem}_{f}_{a}_{u}" for a in "xyz"], "kind": r["target"]}
-        return save_model(self.model, path, spec=self.spec, target=target, meta={"fit": self.to_dict()})
-
-    def write_png(self, path: str | Path) -> Path:
-        """The PNG report (:func:`qlog.viz.fit_png.write_fit_png`)."""
-        from qlog.atomic import output_errors
-        from qlog.viz.fit_png import write_fit_png
-        with output_errors(path):
-            return write_fit_png(self, path)
+        stem = "accel_disturbance" if r.target == "accel" else "ang_accel_disturbance"
+        f, u = ("w" if r.frame == "world" else "b"), ("m_s2" if r.target == "accel" else "rad_s2")
+        target = {"name": f"{stem}_{f}_{u}", "unit": r.unit, "frame": r.frame,
+                  "components": [f"{stem}_{f}_{a}_{u}" for a in "xyz"], "kind": r.target}
+        return save_model(self.model, path, spec=self.spec, target=target, meta={"fit": r.to_dict()})
 
 
 def split_masks(t_s: np.ndarray, holdout: float, mode: str = "last", block_s: float = 5.0,
@@ -172,7 +164,7 @@ def _thin_step(T: Targets) -> int:
     return max(1, round(T.correlation_s / float(np.median(np.diff(T.t_s)))))
 
 
-def _observer_on_grid(T: Targets, gains: Mapping[str, Any] | None) -> tuple[np.ndarray | None, Any]:
+def _observer_on_grid(T: Targets, gains: Mapping[str, Any] | None) -> tuple[np.ndarray | None, ObserverResult | None]:
     if T.observer is None:
         return None, None
     o = T.observer
@@ -229,10 +221,10 @@ def fit_flights(flights: Flight | Sequence[Flight], vehicle: Vehicle | None = No
     names = [T.name or f"flight{i}" for i, T in enumerate(Ts)]
     held = set()
     for h in holdout_flights or ():
-        i = h if isinstance(h, int) else names.index(h) if h in names else None
-        if i is None or not 0 <= i < len(Ts):
+        k = h if isinstance(h, int) else names.index(h) if h in names else None
+        if k is None or not 0 <= k < len(Ts):
             raise ValueError(f"holdout flight {h!r} is not one of {names}")
-        held.add(i)
+        held.add(k)
     masks = []
     for i, T in enumerate(Ts):
         if holdout_flights is not None:
@@ -266,9 +258,9 @@ def fit_flights(flights: Flight | Sequence[Flight], vehicle: Vehicle | None = No
     spec = spec.with_normalization(Xtr)
     preds = [mdl.predict(X, return_std=True) for X in Xs]
     obs = [_observer_on_grid(T, observer_gains) for T in Ts]
-    split = {"mode": "whole flights" if held else holdout_mode, "holdout": None if held else float(holdout),
-             "block_s": float(block_s) if holdout_mode == "blocks" and not held else None,
-             "guard_s": float(guard_s), "holdout_flights": [names[i] for i in sorted(held)]}
+    split = rep.SplitInfo("whole flights" if held else holdout_mode, None if held else float(holdout),
+                          float(block_s) if holdout_mode == "blocks" and not held else None,
+                          float(guard_s), tuple(names[i] for i in sorted(held)))
     report = rep.build_report(Ts, masks, preds, obs, mdl, spec, model, names, split, seed, topts, max_lag_s,
                               None if vehicle is None else vehicle.name)
     return FitResult(mdl, spec, tuple(Ts), tuple(m[0] for m in masks), tuple(m[1] for m in masks),
@@ -303,11 +295,11 @@ def apply_model(loaded: Any, flights: Flight | Sequence[Flight], vehicle: Vehicl
     rows, ys, ms, ss = [], [], [], []
     for T in Ts:
         mean, std = loaded.model.predict(T.features(loaded.spec), return_std=True)
-        rows.append({"name": T.name, **rep.split_metrics(T.y, mean)})
+        rows.append({"name": T.name, **rep.split_metrics(T.y, mean).to_dict()})
         ys.append(T.y)
         ms.append(mean)
         ss.append(std)
     y, m, s = np.vstack(ys), np.vstack(ms), np.vstack(ss)
     return {"target": kind, "model": type(loaded.model).__name__, "unit": Ts[0].unit, "frame": Ts[0].frame,
-            "flights": rows, "all": rep.split_metrics(y, m), "calibration": rep.calibration(y, m, s),
+            "flights": rows, "all": rep.split_metrics(y, m).to_dict(), "calibration": rep.calibration(y, m, s).to_dict(),
             "target_construction": dict(Ts[0].method)}

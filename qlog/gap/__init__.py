@@ -12,10 +12,11 @@ stats       effective sample size, HAC covariance, held-out score test, Ljung-Bo
 localise    where / when / under which conditions the residual exceeds the noise floor
 openloop    short-horizon open-loop drift
 unexplained whiteness of what is left; unnamed SSGPR fallback
-report      GapReport (JSON-able); png: figures; workflow: :func:`run_gap`
+report      GapReport and its parts (typed, frozen; ``to_dict()`` is the JSON)
+workflow    :func:`analyse_gap` (report + the evidence the figures draw), :func:`run_gap` (the report)
 """
 
-from qlog.gap.report import EffectResult, GapReport
-from qlog.gap.workflow import run_gap
+from qlog.gap.report import ChannelGap, EffectResult, GapReport
+from qlog.gap.workflow import GapAnalysis, ResidualSeries, analyse_gap, run_gap
 
-__all__ = ["EffectResult", "GapReport", "run_gap"]
+__all__ = ["ChannelGap", "EffectResult", "GapAnalysis", "GapReport", "ResidualSeries", "analyse_gap", "run_gap"]

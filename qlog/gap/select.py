@@ -35,6 +35,7 @@ acceptance an earlier effect that became insignificant is dropped (stepwise). We
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -56,7 +57,8 @@ from qlog.gap.fit import (
 from qlog.gap.model import ParamLayout
 from qlog.gap.stats import heldout_gain
 
-__all__ = ["Candidate", "Fit", "Problem", "Selection", "Split", "blocked_split", "select_effects"]
+__all__ = ["Candidate", "CandidateScore", "Dropped", "Fit", "Problem", "Round", "Selection", "Split", "blocked_split",
+           "select_effects"]
 
 Z_ACCEPT = 3.0
 REL_ACCEPT = 0.05
@@ -102,11 +104,63 @@ class Candidate:
             why.append(f"explains {100 * self.excess:.2g}% < {100 * EXCESS_ACCEPT:g}% of the excess over noise")
         return why
 
+    def score(self) -> CandidateScore:
+        """The candidate's record in a selection round (without its fit, which holds every row's errors)."""
+        return CandidateScore(_finite(self.z), float(self.rel), float(self.excess), float(self.gain), self.size_ok,
+                              self.passes, tuple(self.rejected_because), self.fit.effects.get(self.name))
+
+
+@dataclass(frozen=True)
+class CandidateScore:
+    """One candidate's held-out evidence in a round: z (None when not finite), relative reduction of
+    the weighted residual power, share of the excess over noise explained, weighted gain."""
+
+    z_heldout: float | None
+    relative_reduction: float
+    excess_explained: float
+    heldout_gain: float
+    size_ok: bool
+    accepted_by_rule: bool
+    rejected_because: tuple[str, ...]
+    parameters: Mapping[str, Any] | None
+
     def to_dict(self) -> dict[str, Any]:
-        return {"z_heldout": _finite(self.z), "relative_reduction": float(self.rel),
-                "excess_explained": float(self.excess), "heldout_gain": float(self.gain),
-                "size_ok": self.size_ok, "accepted_by_rule": self.passes, "rejected_because": self.rejected_because,
-                "parameters": self.fit.effects.get(self.name)}
+        return {"z_heldout": self.z_heldout, "relative_reduction": self.relative_reduction,
+                "excess_explained": self.excess_explained, "heldout_gain": self.heldout_gain,
+                "size_ok": self.size_ok, "accepted_by_rule": self.accepted_by_rule,
+                "rejected_because": list(self.rejected_because), "parameters": self.parameters}
+
+
+@dataclass(frozen=True)
+class Round:
+    """One round of forward selection: the model it starts from and every candidate scored against it."""
+
+    model: tuple[str, ...]
+    candidates: Mapping[str, CandidateScore]
+    not_excited: tuple[str, ...]
+    accepted_pair: tuple[str, ...] | None = None
+    ambiguous: tuple[str, ...] | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"model": list(self.model),
+                             "candidates": {c: s.to_dict() for c, s in self.candidates.items()},
+                             "not_excited": list(self.not_excited)}
+        if self.accepted_pair is not None:
+            d["accepted_pair"] = list(self.accepted_pair)
+        if self.ambiguous is not None:
+            d["ambiguous"] = list(self.ambiguous)
+        return d
+
+
+@dataclass(frozen=True)
+class Dropped:
+    """An effect removed by the backward step after ``after`` was accepted."""
+
+    effect: str
+    after: str
+
+    def to_dict(self) -> dict[str, str]:
+        return {"effect": self.effect, "after": self.after}
 
 
 def score_candidate(prob: Problem, current: Fit, name: str, weights: np.ndarray) -> Candidate:
@@ -157,11 +211,11 @@ class Selection:
     """The outcome of forward selection."""
 
     rungs: list[Fit]
-    rounds: list[dict[str, Any]] = field(default_factory=list)
+    rounds: list[Round] = field(default_factory=list)
     identifiability: dict[str, Identifiability] = field(default_factory=dict)
     ambiguous: list[list[str]] = field(default_factory=list)
     excluded: dict[str, str] = field(default_factory=dict)
-    dropped: list[dict[str, Any]] = field(default_factory=list)
+    dropped: list[Dropped] = field(default_factory=list)
 
     @property
     def final(self) -> Fit:
@@ -195,16 +249,16 @@ def select_effects(prob: Problem, candidates: list[str], max_effects: int = 3,
         # final residual.
         scored = {c: score_candidate(prob, current, c, w) for c in pool
                   if c not in current.names and _excited(prob, current, c)}
-        sel.rounds.append({"model": list(current.names),
-                           "candidates": {c: s.to_dict() for c, s in scored.items()},
-                           "not_excited": [c for c in pool if c not in current.names and c not in scored]})
+        rnd = Round(tuple(current.names), {c: s.score() for c, s in scored.items()},
+                    tuple(c for c in pool if c not in current.names and c not in scored))
+        sel.rounds.append(rnd)
         passing = sorted((s for s in scored.values() if s.passes), key=lambda s: -s.gain)
         if not passing:
             pair = _pair(prob, current, [s for s in scored.values() if s.significant], w)
             if pair is None:
                 break
             first, joint = pair
-            sel.rounds[-1]["accepted_pair"] = joint.names[-2:]
+            sel.rounds[-1] = dataclasses.replace(rnd, accepted_pair=tuple(joint.names[-2:]))
             sel.rungs.extend([first.fit, joint])
             current = joint
             w = prob.weights(current.errors)
@@ -215,7 +269,7 @@ def select_effects(prob: Problem, candidates: list[str], max_effects: int = 3,
         tied = _ties(prob, current, best, passing[1:], w)
         if tied:
             sel.ambiguous.append([best.name] + tied)
-            sel.rounds[-1]["ambiguous"] = [best.name] + tied
+            sel.rounds[-1] = dataclasses.replace(rnd, ambiguous=(best.name, *tied))
             break
         current = best.fit
         sel.rungs.append(current)
@@ -242,7 +296,7 @@ def _prune(prob: Problem, sel: Selection, current: Fit, w: np.ndarray) -> Fit:
         keep = [n for n in current.names if n != name]
         start = {k: v for k, v in current.effects.items() if k != name}
         current = fit_effects(prob, keep, w, start=start)
-        sel.dropped.append({"effect": name, "after": keep[-1]})
+        sel.dropped.append(Dropped(name, keep[-1]))
         rebuilt = [sel.rungs[0]]
         for k in range(base + 1, len(keep) + 1):
             rebuilt.append(current if k == len(keep) else

@@ -1,9 +1,15 @@
-"""run_gap: simulate, localise, name, add, show (the ``qlog gap`` workflow, issue 7)."""
+"""analyse_gap / run_gap: simulate, localise, name, add (the ``qlog gap`` analysis, issue 7).
+
+The figures of a run (:mod:`qlog.viz.gap_png`) and its Rerun part are drawn by the caller
+(:func:`qlog.app.modelling.gap`) from the :class:`GapAnalysis` returned here.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -15,13 +21,22 @@ from qlog.flight import Flight
 from qlog.gap.localise import flight_conditions, localise
 from qlog.gap.model import GapModel, base_tau, merge_effects
 from qlog.gap.openloop import open_loop_drift
-from qlog.gap.report import EffectResult, GapReport
-from qlog.gap.residuals import CHANNELS, prepare_channels
-from qlog.gap.select import REL_ACCEPT, Z_ACCEPT, Fit, Problem, blocked_split, select_effects
+from qlog.gap.report import (
+    ChannelGap,
+    EffectResult,
+    GapReport,
+    LadderRung,
+    OpenLoopSummary,
+    SelectionRule,
+    SelectionSummary,
+    UnnamedModel,
+)
+from qlog.gap.residuals import CHANNELS, Prepared, prepare_channels
+from qlog.gap.select import REL_ACCEPT, Z_ACCEPT, Fit, Problem, Selection, blocked_split, select_effects
 from qlog.gap.unexplained import ssgpr_fallback, whiteness
 from qlog.vehicle import Vehicle, load_vehicle
 
-__all__ = ["run_gap"]
+__all__ = ["GapAnalysis", "ResidualSeries", "analyse_gap", "run_gap"]
 
 
 def _rms(e: np.ndarray, rows: np.ndarray) -> float:
@@ -43,8 +58,52 @@ def _excluded(vehicle: Vehicle, prep_commanded: bool) -> dict[str, str]:
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class ResidualSeries:
+    """Residual (prediction minus measurement) of one channel on the analysis grid, for viewers.
+
+    t_s : (Na,) s;  before, after : (Na, 3) under the nominal and the fitted model (m/s^2 or rad/s^2)
+    """
+
+    t_s: np.ndarray
+    channel: str
+    before: np.ndarray
+    after: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class GapAnalysis:
+    """The report of a gap run and the evidence its figures draw.
+
+    Attributes
+    ----------
+    report : the JSON-able result
+    problem : measured channels, model and split
+    selection : every fitted rung (rung 0 = nominal)
+    open_loop_before, open_loop_after : per-window open-loop drift of the nominal and the fitted
+        model (:func:`qlog.gap.open_loop_drift`), or None when no held-out window fits
+    series : the first channel's residual before and after
+    """
+
+    report: GapReport
+    problem: Problem
+    selection: Selection
+    open_loop_before: Mapping[str, Any] | None
+    open_loop_after: Mapping[str, Any] | None
+    series: ResidualSeries
+
+
 def run_gap(flight: Flight, vehicle: Vehicle | str | Path, max_effects: int = 3, holdout: float = 0.3,
-            out_dir: str | Path | None = None, png: bool = False, seed: int = 0) -> GapReport:
+            out_dir: str | Path | None = None, seed: int = 0) -> GapReport:
+    """Find where the model and the flight disagree, name the missing catalog effects, add them.
+
+    The report of :func:`analyse_gap` (see there).
+    """
+    return analyse_gap(flight, vehicle, max_effects, holdout, out_dir, seed).report
+
+
+def analyse_gap(flight: Flight, vehicle: Vehicle | str | Path, max_effects: int = 3, holdout: float = 0.3,
+                out_dir: str | Path | None = None, seed: int = 0) -> GapAnalysis:
     """Find where the model and the flight disagree, name the missing catalog effects, add them.
 
     Parameters
@@ -54,13 +113,12 @@ def run_gap(flight: Flight, vehicle: Vehicle | str | Path, max_effects: int = 3,
         ``[effects]`` are part of the nominal model
     max_effects : most effects named
     holdout : share of the flight held out (contiguous blocks spread through it)
-    out_dir : where vehicle.fitted.toml (and PNGs) go; None writes nothing
-    png : also write gap_residuals.png, gap_openloop.png, gap_ladder.png
+    out_dir : where vehicle.fitted.toml goes; None writes nothing
     seed : seed of the SSGPR fallback
 
     Returns
     -------
-    GapReport
+    GapAnalysis
 
     Raises
     ------
@@ -81,53 +139,108 @@ def run_gap(flight: Flight, vehicle: Vehicle | str | Path, max_effects: int = 3,
     sel = select_effects(prob, candidates, max_effects, excluded)
     final = sel.final
 
-    ladder, gaps_by_rung = [], []
-    for rung in sel.rungs:
-        g = _heldout_gaps(prob, rung)
-        gaps_by_rung.append(g)
+    gaps_by_rung = [_heldout_gaps(prob, rung) for rung in sel.rungs]
+    g0, g_end = gaps_by_rung[0], gaps_by_rung[-1]
+    gap = {c: (ChannelGap(g0[c], g_end[c]) if c in g0 else None) for c in ("translational", "rotational")}
+    unexplained, white_detail = _unexplained(prep, _channel_errors(prob, final), split.test)
+    unnamed = _unnamed_model(model, tau0, prob, final, unexplained, seed)
+    not_ident, why = _not_identifiable(sel, veh, excluded)
+
+    params = final.effects
+    fitted_full = merge_effects(veh.effects, params)
+    ol_before = open_loop_drift(model, merge_effects(veh.effects, {}), tau0, split.test)
+    ol_after = open_loop_drift(model, fitted_full, tau0, split.test)
+
+    fitted_path = None
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        fitted_path = out / "vehicle.fitted.toml"
+        write_text_atomic(fitted_path, dataclasses.replace(veh, effects=fitted_full).to_toml())
+
+    errs_base = _channel_errors(prob, sel.rungs[0])
+    loc = localise(model, {c: -e for c, e in errs_base.items()}, prep.mask, tau0)
+    selection = SelectionSummary(
+        SelectionRule(Z_ACCEPT, REL_ACCEPT, "some component >= resolution and >= 2 x ci95; none on a search bound",
+                      "time-blocked", holdout, tuple(split.blocks)),
+        tuple(sel.rounds), dict(excluded), tuple(sel.dropped), int(split.train.sum()), int(split.test.sum()))
+    report = GapReport(
+        effects=_effect_results(sel, gaps_by_rung), gap=gap, unexplained=unexplained,
+        not_identifiable=tuple(not_ident), vehicle_fitted=None if fitted_path is None else str(fitted_path),
+        near_misses=_near_misses(sel), gap_specific_force=(ChannelGap(g0["specific_force"], g_end["specific_force"])
+                                                           if "specific_force" in g0 else None),
+        ladder=_ladder(sel, gaps_by_rung), ambiguous=tuple(tuple(a) for a in sel.ambiguous),
+        not_identifiable_why=why, identifiability=dict(sel.identifiability), unexplained_detail=white_detail,
+        unnamed_model=unnamed,
+        open_loop=None if ol_before is None or ol_after is None else
+        OpenLoopSummary(_ol_summary(ol_before), _ol_summary(ol_after)),
+        noise_floor={c: (None if v is None else tuple(float(x) for x in v)) for c, v in prep.noise_floor.items()},
+        localisation=loc, selection=selection, base_effects={k: dict(v) for k, v in veh.effects.items()},
+        used=prep.used, runtime_s=time.perf_counter() - t_start, model_evaluations=model.evaluations)
+    series = ResidualSeries(prep.t_a, prob.channels[0], sel.rungs[0].errors[:, :3], final.errors[:, :3])
+    return GapAnalysis(report, prob, sel, ol_before, ol_after, series)
+
+
+def _ladder(sel: Selection, gaps_by_rung: list[dict[str, float]]) -> tuple[LadderRung, ...]:
     g0 = gaps_by_rung[0]
+    rungs = []
     for rung, g in zip(sel.rungs, gaps_by_rung):
         closed = {c: (100.0 * (1.0 - g[c] / g0[c]) if g0[c] > 0 else 0.0) for c in g}
-        ladder.append({"model": list(rung.names), "gap": g, "closed_pct": closed,
-                       "parameters": rung.effects})
+        rungs.append(LadderRung(tuple(rung.names), g, closed, rung.effects))
+    return tuple(rungs)
 
-    effects_out: list[EffectResult] = []
+
+def _effect_results(sel: Selection, gaps_by_rung: list[dict[str, float]]) -> tuple[EffectResult, ...]:
+    """Each named effect with the gaps of the rung before and after it joined the model."""
+    final = sel.final
     params, ci = final.effects, final.ci95_effects()
+    out = []
     for k, name in enumerate(final.names):
         before, after = gaps_by_rung[k], gaps_by_rung[k + 1]
         chans = [c for c in EFFECTS[name].channels if c in before]
         primary = _primary_channel(chans, before, after)
         idf = sel.identifiability.get(name)
-        weak = [lb for lb, ok in (idf.components.items() if idf else []) if not ok]
-        effects_out.append(EffectResult(name, params[name], ci[name], primary, before[primary], after[primary],
-                                        {c: {"before": before[c], "after": after[c]} for c in chans}, weak))
+        weak = tuple(lb for lb, ok in (idf.components.items() if idf else []) if not ok)
+        out.append(EffectResult(name, params[name], ci[name], primary, before[primary], after[primary],
+                                {c: ChannelGap(before[c], after[c]) for c in chans}, weak))
+    return tuple(out)
 
-    gap = {c: ({"before": g0[c], "after": gaps_by_rung[-1][c]} if c in g0 else None)
-           for c in ("translational", "rotational")}
-    extra_gap = {c: {"before": g0[c], "after": gaps_by_rung[-1][c]} for c in g0 if c not in gap}
 
-    errs_final = _channel_errors(prob, final)
-    unexplained, white_detail = {}, {}
+def _unexplained(prep: Prepared, errs_final: dict[str, np.ndarray], test: np.ndarray
+                 ) -> tuple[dict[str, str | None], dict[str, dict[str, Any]]]:
+    """Whiteness verdict per channel (None for a dynamics channel the log lacks) and its detail."""
+    unexplained: dict[str, str | None] = {}
+    detail: dict[str, dict[str, Any]] = {}
     for c in CHANNELS:
         if c in errs_final:
-            w = whiteness(prep, c, errs_final[c], split.test)
-            unexplained[c], white_detail[c] = w["verdict"], w
+            w = whiteness(prep, c, errs_final[c], test)
+            unexplained[c], detail[c] = w["verdict"], w
         elif c != "specific_force":
             unexplained[c] = None
-    structured = [c for c, v in unexplained.items() if v == "structured"]
-    unnamed = None
-    if structured:
-        inputs = {k: v for k, v in flight_conditions(model, tau0).items()
-                  if k in ("vel_b_m_s", "rate_b_rad_s", "thrust_level", "tilt_deg", "speed_m_s")}
-        unnamed = {"label": "unnamed residual model (SSGPR on measured states): not a physical effect, "
-                            "not written to the fitted vehicle", "channels": {}}
-        for c in structured:
-            unnamed["channels"][c] = ssgpr_fallback(inputs, errs_final[c], split.train, split.test, seed)
+    return unexplained, detail
 
-    ident = {n: i.to_dict() for n, i in sel.identifiability.items()}
-    not_ident = [n for n in EFFECTS if n not in final.names and n not in veh.effects
+
+def _unnamed_model(model: GapModel, tau0: float, prob: Problem, final: Fit, unexplained: Mapping[str, str | None],
+                   seed: int) -> UnnamedModel | None:
+    """An SSGPR on the measured states of every structured residual (not a physical effect)."""
+    structured = [c for c, v in unexplained.items() if v == "structured"]
+    if not structured:
+        return None
+    errs_final = _channel_errors(prob, final)
+    inputs = {k: v for k, v in flight_conditions(model, tau0).items()
+              if k in ("vel_b_m_s", "rate_b_rad_s", "thrust_level", "tilt_deg", "speed_m_s")}
+    split = prob.split
+    return UnnamedModel("unnamed residual model (SSGPR on measured states): not a physical effect, "
+                        "not written to the fitted vehicle",
+                        {c: ssgpr_fallback(inputs, errs_final[c], split.train, split.test, seed) for c in structured})
+
+
+def _not_identifiable(sel: Selection, veh: Vehicle, excluded: Mapping[str, str]) -> tuple[list[str], dict[str, str]]:
+    """Catalog effects this flight cannot reveal (in catalog order), and why with how to reveal them."""
+    names = sel.final.names
+    not_ident = [n for n in EFFECTS if n not in names and n not in veh.effects
                  and n in sel.identifiability and not sel.identifiability[n].identifiable]
-    for n, why in excluded.items():
+    for n in excluded:
         if n not in veh.effects and n not in not_ident:
             not_ident.append(n)
     not_ident.sort(key=list(EFFECTS).index)
@@ -135,62 +248,14 @@ def run_gap(flight: Flight, vehicle: Vehicle | str | Path, max_effects: int = 3,
     for n in not_ident:
         reason = excluded.get(n) or sel.identifiability[n].reason
         why[n] = f"{reason}; reveal it with: {EFFECTS[n].reveal}"
+    return not_ident, why
 
-    base_full = merge_effects(veh.effects, {})
-    fitted_full = merge_effects(veh.effects, params)
-    ol_before = open_loop_drift(model, base_full, tau0, split.test)
-    ol_after = open_loop_drift(model, fitted_full, tau0, split.test)
 
-    fitted_path = None
-    fitted_vehicle = dataclasses.replace(veh, effects=fitted_full)
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        fitted_path = out / "vehicle.fitted.toml"
-        write_text_atomic(fitted_path, fitted_vehicle.to_toml())
-
-    errs_base = _channel_errors(prob, sel.rungs[0])
-    loc = localise(model, {c: -e for c, e in errs_base.items()}, prep.mask, tau0)
-
-    last = sel.rounds[-1]["candidates"] if sel.rounds else {}
-    near_misses = {n: c["rejected_because"] for n, c in last.items()
-                   if c["z_heldout"] is not None and c["z_heldout"] >= Z_ACCEPT and not c["accepted_by_rule"]}
-    extra: dict[str, Any] = {
-        "near_misses": near_misses,
-        "gap_specific_force": extra_gap.get("specific_force"),
-        "ladder": ladder,
-        "ambiguous": sel.ambiguous,
-        "not_identifiable_why": why,
-        "identifiability": ident,
-        "unexplained_detail": white_detail,
-        "unnamed_model": unnamed,
-        "open_loop": None if ol_before is None else {
-            "before": _ol_summary(ol_before), "after": _ol_summary(ol_after), "heldout": True},
-        "noise_floor": {c: (None if v is None else v.tolist()) for c, v in prep.noise_floor.items()},
-        "localisation": loc,
-        "selection": {
-            "rule": {"z_accept": Z_ACCEPT, "relative_reduction_accept": REL_ACCEPT,
-                     "size": "some component >= resolution and >= 2 x ci95; none on a search bound",
-                     "split": "time-blocked", "holdout": holdout,
-                     "blocks": [list(b) for b in split.blocks]},
-            "rounds": sel.rounds, "excluded": excluded, "dropped": sel.dropped,
-            "train_rows": int(split.train.sum()), "heldout_rows": int(split.test.sum()),
-        },
-        "base_effects": {k: dict(v) for k, v in veh.effects.items()},
-        "used": prep.used,
-        "runtime_s": None,
-    }
-    report = GapReport(effects_out, gap, unexplained, not_ident, None if fitted_path is None else str(fitted_path),
-                       extra)
-    if png and out_dir is not None:
-        from qlog.viz.gap_png import write_gap_pngs
-        extra["png"] = [str(p) for p in write_gap_pngs(Path(out_dir), prob, sel, ol_before, ol_after, ladder)]
-    extra["runtime_s"] = time.perf_counter() - t_start
-    extra["model_evaluations"] = model.evaluations
-    # residual series of the first channel for viewers (not part of the JSON)
-    object.__setattr__(report, "series", {"t_s": prob.model.prep.t_a, "channel": prob.channels[0],
-                                          "before": sel.rungs[0].errors[:, :3], "after": sel.final.errors[:, :3]})
-    return report
+def _near_misses(sel: Selection) -> dict[str, tuple[str, ...]]:
+    """Candidates of the last round with held-out evidence (z >= Z_ACCEPT) that another rule rejected."""
+    last = sel.rounds[-1].candidates if sel.rounds else {}
+    return {n: c.rejected_because for n, c in last.items()
+            if c.z_heldout is not None and c.z_heldout >= Z_ACCEPT and not c.accepted_by_rule}
 
 
 def _primary_channel(chans: list[str], before: dict[str, float], after: dict[str, float]) -> str:
@@ -205,7 +270,6 @@ def _primary_channel(chans: list[str], before: dict[str, float], after: dict[str
     return max(chans, key=closed)
 
 
-def _ol_summary(ol: dict[str, Any] | None) -> dict[str, Any] | None:
-    if ol is None:
-        return None
+def _ol_summary(ol: Mapping[str, Any]) -> dict[str, Any]:
+    """The drift summary without its per-window arrays."""
     return {k: v for k, v in ol.items() if k not in ("att_deg", "pos_m", "t_start_s")}

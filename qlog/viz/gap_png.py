@@ -10,18 +10,21 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from qlog.gap.select import Problem, Selection
+from qlog.gap.workflow import GapAnalysis
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = ["write_gap_pngs"]
 
 _UNITS = {"translational": "m/s²", "specific_force": "m/s²", "rotational": "rad/s²"}
 
 
-def _save(fig, path: Path, dpi: int = 100) -> Path:
+def _save(fig: Figure, path: Path, dpi: int = 100) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
@@ -36,11 +39,15 @@ def _save(fig, path: Path, dpi: int = 100) -> Path:
     return path
 
 
-def write_gap_pngs(out_dir: Path, prob: Problem, sel: Selection, ol_before: dict[str, Any] | None,
-                   ol_after: dict[str, Any] | None, ladder: list[dict[str, Any]]) -> list[Path]:
-    """Write the three figures into ``out_dir``; returns their paths."""
+def write_gap_pngs(out_dir: str | Path, analysis: GapAnalysis) -> list[Path]:
+    """Write the three figures of a gap run into ``out_dir`` (created); returns their paths."""
     from matplotlib.figure import Figure
 
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    prob, sel = analysis.problem, analysis.selection
+    ol_before, ol_after = analysis.open_loop_before, analysis.open_loop_after
+    ladder = analysis.report.ladder
     out = []
     t = prob.model.prep.t_a
     test = prob.split.test
@@ -78,11 +85,11 @@ def write_gap_pngs(out_dir: Path, prob: Problem, sel: Selection, ol_before: dict
 
     fig = Figure(figsize=(8, 3.2))
     ax = fig.add_subplot(1, 1, 1)
-    labels = [" + ".join(["nominal"] + r["model"][-1:]) if r["model"] else "nominal" for r in ladder]
+    labels = [" + ".join(["nominal", *r.model[-1:]]) if r.model else "nominal" for r in ladder]
     width = 0.8 / max(len(chans), 1)
     x = np.arange(len(ladder))
     for i, c in enumerate(chans):
-        g = np.array([r["gap"].get(c, np.nan) for r in ladder]) / max(ladder[0]["gap"].get(c, 1.0), 1e-12)
+        g = np.array([r.gap.get(c, np.nan) for r in ladder]) / max(ladder[0].gap.get(c, 1.0), 1e-12)
         ax.bar(x + (i - (len(chans) - 1) / 2) * width, g, width, label=c)
     ax.set_xticks(x)
     ax.set_xticklabels(labels, fontsize=8)

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 import qlog
+from qlog.app.modelling import gap
+from qlog.app.render import gap_text
 from qlog.gap import run_gap
 from qlog.sim import simulate
 from qlog.vehicle import load_vehicle
@@ -31,7 +33,7 @@ def test_sd_log_rotational_channel_and_accelerometer(tmp_path):
     flight = qlog.load(tmp_path / "flight.bin", vehicle=tmp_path / "vehicle.toml")
     assert flight.odometry is None
     rep = run_gap(flight, tmp_path / "vehicle.toml", out_dir=tmp_path / "out")
-    assert names(rep) == ["imu_offset", "torque_bias"], rep.summary_lines()
+    assert names(rep) == ["imu_offset", "torque_bias"], gap_text(rep.to_dict())
     d = rep.to_dict()
     assert d["gap"]["translational"] is None
     assert d["gap"]["rotational"]["after"] < 0.5 * d["gap"]["rotational"]["before"]
@@ -51,8 +53,8 @@ def test_saved_flight_json_shape_fitted_vehicle_and_pngs(tmp_path):
     res.save(tmp_path, "flight")
     flight = qlog.load(tmp_path / "flight.qlog")
     out = tmp_path / "out"
-    rep = run_gap(flight, tmp_path / "vehicle.toml", out_dir=out, png=True)
-    d = json.loads(json.dumps(rep.to_dict(), allow_nan=False))
+    d = json.loads(json.dumps(gap(flight, load_vehicle(tmp_path / "vehicle.toml"), out_dir=out, png=True),
+                              allow_nan=False))
     assert list(d)[:5] == ["effects", "gap", "unexplained", "not_identifiable", "vehicle_fitted"]
     (e,) = d["effects"]
     assert set(e) >= {"name", "parameters", "ci95", "channel", "gap_before", "gap_after"}
@@ -70,9 +72,9 @@ def test_saved_flight_json_shape_fitted_vehicle_and_pngs(tmp_path):
     assert not list(out.glob(".*tmp*"))
 
     again = run_gap(flight, out / "vehicle.fitted.toml")
-    assert again.effects == [], again.summary_lines()
+    assert again.effects == (), gap_text(again.to_dict())
     assert again.to_dict()["base_effects"] == {"linear_drag": fitted.effects["linear_drag"]}
-    assert again.gap["translational"]["before"] < 0.5 * rep.gap["translational"]["before"]
+    assert again.gap["translational"].before < 0.5 * d["gap"]["translational"]["before"]
 
     resim = simulate("figure8", vehicle=fitted, duration_s=6.0, imu_rate_hz=500, seed=1)
     assert resim.truth["vehicle_effects"]["linear_drag"] == fitted.effects["linear_drag"]
@@ -89,5 +91,5 @@ def test_mcap_with_odometry(tmp_path):
     if flight.odometry is None or flight.motors is None:
         pytest.skip("this MCAP importer does not map odometry and motors")
     rep = run_gap(flight, res.vehicle)
-    assert names(rep) == ["linear_drag"], rep.summary_lines()
+    assert names(rep) == ["linear_drag"], gap_text(rep.to_dict())
     assert np.allclose(rep.effects[0].parameters["d"], DRAG["linear_drag"]["d"], rtol=0.2, atol=0.03)

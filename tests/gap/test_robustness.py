@@ -6,6 +6,7 @@ from functools import cache
 import numpy as np
 import pytest
 
+from qlog.app.render import gap_text
 from qlog.gap import run_gap
 from qlog.sim import simulate
 
@@ -38,7 +39,7 @@ def names(rep):
 @pytest.mark.parametrize("key", ["clean_figure8", "clean_yaw_sweep", "clean_dash"])
 def test_flight_without_hidden_effect_names_none(key):
     _, rep = case(key)
-    assert rep.effects == [], rep.summary_lines()
+    assert rep.effects == (), gap_text(rep.to_dict())
     d = rep.to_dict()
     assert d["gap"]["translational"]["after"] == d["gap"]["translational"]["before"]
     assert d["unexplained"]["rotational"] == "noise-like"
@@ -46,13 +47,13 @@ def test_flight_without_hidden_effect_names_none(key):
 
 def test_turbulence_is_not_named():
     _, rep = case("turbulent_figure8")
-    assert rep.effects == [], rep.summary_lines()
+    assert rep.effects == (), gap_text(rep.to_dict())
     assert rep.unexplained["translational"] == "structured"
 
 
 def test_turbulence_does_not_hide_a_real_effect():
     _, rep = case("turbulent_drag")
-    assert names(rep) == ["linear_drag"], rep.summary_lines()
+    assert names(rep) == ["linear_drag"], gap_text(rep.to_dict())
     e = rep.effects[0]
     fit, ci = np.array(e.parameters["d"]), np.array(e.ci95["d"])
     assert np.all(np.abs(fit[:2] - 0.4) <= 0.08)
@@ -62,7 +63,7 @@ def test_turbulence_does_not_hide_a_real_effect():
 
 def test_weak_effect_is_named_correctly_or_not_at_all():
     _, rep = case("weak_drag")
-    assert names(rep) in ([], ["linear_drag"]), rep.summary_lines()
+    assert names(rep) in ([], ["linear_drag"]), gap_text(rep.to_dict())
     if rep.effects:
         d = np.array(rep.effects[0].parameters["d"])
         assert np.all(np.abs(d - [0.05, 0.05, 0.0]) <= np.maximum(np.array(rep.effects[0].ci95["d"]), 0.02))
@@ -71,7 +72,7 @@ def test_weak_effect_is_named_correctly_or_not_at_all():
 def test_barely_excited_component_gets_an_honest_interval():
     """The dash flies along world x only: the body-z drag hardly shows (no climb)."""
     _, rep = case("drag_on_dash")
-    assert names(rep) == ["linear_drag"], rep.summary_lines()
+    assert names(rep) == ["linear_drag"], gap_text(rep.to_dict())
     e = rep.effects[0]
     fit, ci = np.array(e.parameters["d"]), np.array(e.ci95["d"])
     truth = np.array([0.4, 0.4, 0.1])
@@ -82,13 +83,13 @@ def test_barely_excited_component_gets_an_honest_interval():
             assert abs(fit[k] - truth[k]) <= max(0.2 * truth[k], 2.0 * ci[k]), (k, fit, ci)
         else:
             assert f"linear_drag.d[{'xyz'[k]}]" in e.weak_components, (k, fit, ci, e.weak_components)
-    assert e.weak_components == ["linear_drag.d[y]"]
+    assert e.weak_components == ("linear_drag.d[y]",)
 
 
 def test_unexcited_effect_is_reported_not_identifiable_with_a_manoeuvre():
     _, rep = case("drag_without_motion")
     assert "quadratic_drag" not in names(rep)
-    assert rep.effects == [], rep.summary_lines()
+    assert rep.effects == (), gap_text(rep.to_dict())
     assert "quadratic_drag" in rep.not_identifiable and "linear_drag" in rep.not_identifiable
     why = rep.to_dict()["not_identifiable_why"]["quadratic_drag"]
     assert "faster than 5 m/s" in why

@@ -6,6 +6,7 @@ from functools import cache
 import numpy as np
 import pytest
 
+from qlog.app.render import gap_text
 from qlog.gap import run_gap
 from qlog.sim import default_vehicle, simulate
 
@@ -41,7 +42,7 @@ def effect(rep, name):
 def test_hidden_effect_is_named_fitted_and_closes_its_gap(key):
     res, rep = case(key)
     truth = res.truth["effects"]
-    assert sorted(names(rep)) == sorted(truth), rep.summary_lines()
+    assert sorted(names(rep)) == sorted(truth), gap_text(rep.to_dict())
     for name, params in truth.items():
         e = effect(rep, name)
         for p, v in params.items():

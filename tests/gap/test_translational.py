@@ -5,6 +5,7 @@ from functools import cache
 import numpy as np
 import pytest
 
+from qlog.app.render import gap_text
 from qlog.gap import run_gap
 from qlog.sim import simulate
 
@@ -41,7 +42,7 @@ def effect(rep, name):
 
 def assert_recovered(rep, truth, rel=0.2, atol=0.03):
     """Named exactly the truth's effects; every component within rel (or atol near zero); gap halves."""
-    assert sorted(names(rep)) == sorted(truth), rep.summary_lines()
+    assert sorted(names(rep)) == sorted(truth), gap_text(rep.to_dict())
     for name, params in truth.items():
         e = effect(rep, name)
         for p, v in params.items():
@@ -56,7 +57,7 @@ def test_hidden_translational_effect_is_named_and_fitted(key):
     assert_recovered(rep, res.truth["effects"])
     e = rep.effects[0]
     assert e.channel == "translational"
-    assert rep.gap["translational"]["after"] < 0.5 * rep.gap["translational"]["before"]
+    assert rep.gap["translational"].after < 0.5 * rep.gap["translational"].before
 
 
 def test_drag_interval_covers_truth_and_is_tight():
@@ -88,7 +89,7 @@ def test_look_alikes_in_hover_are_not_named_wrongly():
     assert "thrust_scale" not in names(rep)
     assert names(rep) in ([], ["force_bias"])
     if not rep.effects:
-        assert rep.to_dict()["ambiguous"], rep.summary_lines()
+        assert rep.to_dict()["ambiguous"], gap_text(rep.to_dict())
 
 
 def test_time_offset_between_odometry_and_imu():

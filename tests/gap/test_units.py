@@ -134,4 +134,4 @@ def test_missing_streams_raise_missing_data_error():
         run_gap(short, res.vehicle)
     with pytest.raises(ValueError):
         run_gap(res.flight, res.vehicle, max_effects=-1)
-    assert math.isfinite(run_gap(res.flight, res.vehicle, max_effects=0).gap["rotational"]["before"])
+    assert math.isfinite(run_gap(res.flight, res.vehicle, max_effects=0).gap["rotational"].before)
