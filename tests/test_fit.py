@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import math
 
@@ -8,6 +9,7 @@ import qlog.io
 from qlog.errors import MissingDataError
 from qlog.export import export_c, load_model
 from qlog.fit.pipeline import apply_model, fit_flights, split_masks
+from qlog.fit.report import FitReport, SplitMetrics
 from qlog.models import BayesianLinearRegression, SparseSpectrumGP
 from qlog.sim import simulate
 from qlog.viz.fit_png import write_fit_png
@@ -161,6 +163,24 @@ def test_missing_odometry_asks_for_velocity(fast8):
                        target_options={"frame": "body"}).to_dict()
     assert body["target_construction"]["source"] == "specific_force" and body["frame"] == "body"
     assert body["baselines"]["observer"] is None
+
+
+def test_report_is_a_frozen_typed_record(fits, tmp_path):
+    res = fits["ssgpr"]
+    r = res.report
+    assert isinstance(r, FitReport) and isinstance(r.holdout, SplitMetrics)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.model = "linear"
+    d = res.to_dict()
+    assert d["schema_version"] == 1 and list(d)[-2:] == ["baselines", "schema_version"]
+    assert d["holdout"]["rms_after"] == list(r.holdout.rms_after) and d["train"]["label"] == r.train.label
+    assert d["baselines"]["model"]["lag_ms"] == list(r.baselines.model_lag_ms)
+    assert r.baselines.observer is not None and d["baselines"]["observer"]["kind"] == r.baselines.observer.kind
+    d["holdout"]["rms_after"][0] = -1.0  # a copy: the record does not change
+    assert r.holdout.rms_after[0] != -1.0
+    # model.json carries the report itself (no schema_version inside its meta)
+    meta = load_model(res.save(tmp_path / "m.json")).meta["fit"]
+    assert meta == r.to_dict() and "schema_version" not in meta
 
 
 def test_png_report(fits, tmp_path):

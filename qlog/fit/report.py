@@ -158,7 +158,7 @@ def hyperparameters(model: Any) -> dict[str, Any]:
     if isinstance(model, SparseSpectrumGP):
         res = getattr(model, "optimizer_results_", None)
         lml = float(model.log_marginal_likelihood_)
-        return {"n_features": int(model.omega_.shape[0]), "length_scales": _axes(model.length_scales_),
+        return {"n_features": int(model.omega_.shape[0]), "length_scales": list(_axes(model.length_scales_)),
                 "sigma_f": float(model.sigma_f_), "sigma_n": float(model.sigma_n_),
                 "optimized": bool(res), "n_starts": len(res) if res else 0,
                 "log_marginal_likelihood": _num(lml), "random_state": int(model.random_state)}
