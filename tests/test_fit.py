@@ -118,7 +118,7 @@ def test_save_and_apply_to_another_flight(fits, fast8, fast8_other, tmp_path):
     assert loaded.target["components"] == [f"accel_disturbance_w_{a}_m_s2" for a in "xyz"]
     assert {p.name for p in export_c(loaded, tmp_path / "c")} >= {"qlog_model.h", "qlog_model.c"}
     assert loaded.meta["fit"]["holdout"]["rms_after"] == fits["ssgpr"].to_dict()["holdout"]["rms_after"]
-    out = apply_model(loaded, fast8_other.flight, fast8.vehicle)
+    out = apply_model(loaded, fast8_other.flight, fast8.vehicle).to_dict()
     # measured: 0.87 on the other flight (same vehicle and drag, another seed and length)
     assert out["all"]["reduction_norm"] >= 0.75
     assert out["flights"][0]["n"] == out["all"]["n"] > 1000

@@ -45,7 +45,7 @@ def apply(model_path: str | Path, flights: Sequence[Flight], vehicle: Vehicle | 
     """A saved model evaluated on other flights: RMS disturbance before and after."""
     from qlog.export import load_model
     from qlog.fit.pipeline import apply_model
-    d = apply_model(load_model(model_path), list(flights), vehicle)
+    d = apply_model(load_model(model_path), list(flights), vehicle).to_dict()
     d["model_file"] = str(model_path)
     return d
 

@@ -38,6 +38,7 @@ import numpy as np
 from qlog.dynamics.target_sources import hold_last
 from qlog.dynamics.targets import Targets, build_targets
 from qlog.errors import MissingDataError
+from qlog.export import LoadedModel
 from qlog.fit import report as rep
 from qlog.fit.observers import ObserverResult, replay_observer
 from qlog.flight import Flight
@@ -267,8 +268,8 @@ def fit_flights(flights: Flight | Sequence[Flight], vehicle: Vehicle | None = No
                      tuple(p[0] for p in preds), tuple(p[1] for p in preds), tuple(o[0] for o in obs), report)
 
 
-def apply_model(loaded: Any, flights: Flight | Sequence[Flight], vehicle: Vehicle | None = None,
-                **target_options: Any) -> dict[str, Any]:
+def apply_model(loaded: LoadedModel, flights: Flight | Sequence[Flight], vehicle: Vehicle | None = None,
+                **target_options: Any) -> rep.ApplyReport:
     """Evaluate a saved model on other flights: RMS disturbance before and after, per flight and pooled.
 
     Parameters
@@ -280,8 +281,8 @@ def apply_model(loaded: Any, flights: Flight | Sequence[Flight], vehicle: Vehicl
 
     Returns
     -------
-    ``{"target", "model", "flights": [{"name", "rms_before", "rms_after", ...}], "all": {...},
-    "calibration": {...}}``
+    ApplyReport (``to_dict()``: ``{"target", "model", "flights": [{"name", "rms_before", "rms_after", ...}],
+    "all": {...}, "calibration": {...}, ...}``)
     """
     flights = [flights] if isinstance(flights, Flight) else list(flights)
     meta = dict(loaded.meta.get("fit", {}))
@@ -295,11 +296,10 @@ def apply_model(loaded: Any, flights: Flight | Sequence[Flight], vehicle: Vehicl
     rows, ys, ms, ss = [], [], [], []
     for T in Ts:
         mean, std = loaded.model.predict(T.features(loaded.spec), return_std=True)
-        rows.append({"name": T.name, **rep.split_metrics(T.y, mean).to_dict()})
+        rows.append((T.name, rep.split_metrics(T.y, mean)))
         ys.append(T.y)
         ms.append(mean)
         ss.append(std)
     y, m, s = np.vstack(ys), np.vstack(ms), np.vstack(ss)
-    return {"target": kind, "model": type(loaded.model).__name__, "unit": Ts[0].unit, "frame": Ts[0].frame,
-            "flights": rows, "all": rep.split_metrics(y, m).to_dict(), "calibration": rep.calibration(y, m, s).to_dict(),
-            "target_construction": dict(Ts[0].method)}
+    return rep.ApplyReport(kind, type(loaded.model).__name__, Ts[0].unit, Ts[0].frame, tuple(rows),
+                           rep.split_metrics(y, m), rep.calibration(y, m, s), dict(Ts[0].method))

@@ -20,7 +20,7 @@ from qlog.dynamics.targets import Targets
 from qlog.fit.observers import ObserverResult, estimate_lag_s
 from qlog.models import BayesianLinearRegression, FeatureSpec, SparseSpectrumGP
 
-__all__ = ["SCHEMA_VERSION", "Baselines", "Calibration", "FitReport", "FlightMetrics", "ObserverBaseline",
+__all__ = ["SCHEMA_VERSION", "ApplyReport", "Baselines", "Calibration", "FitReport", "FlightMetrics", "ObserverBaseline",
            "SplitInfo", "SplitMetrics", "build_report", "calibration", "hyperparameters", "lag_ms", "lags_ms",
            "rms", "split_metrics"]
 
@@ -297,6 +297,30 @@ class FitReport:
             out["target_construction_per_flight"] = [dict(m) for m in self.target_construction_per_flight]
         out["baselines"] = self.baselines.to_dict()
         return copy.deepcopy(out)
+
+
+@dataclass(frozen=True)
+class ApplyReport:
+    """A saved model evaluated on other flights (:func:`qlog.fit.pipeline.apply_model`): RMS disturbance
+    before and after per flight (``flights``: (name, metrics)) and pooled, and the calibration."""
+
+    target: str
+    model: str
+    unit: str
+    frame: str
+    flights: tuple[tuple[str, SplitMetrics], ...]
+    pooled: SplitMetrics
+    calibration: Calibration
+    target_construction: Mapping[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"target", "model", "unit", "frame", "flights": [{"name", "n", "rms_before", ...}], "all",
+        "calibration", "target_construction", "schema_version"}`` (a deep copy)."""
+        return copy.deepcopy({
+            "target": self.target, "model": self.model, "unit": self.unit, "frame": self.frame,
+            "flights": [{"name": n, **m.to_dict()} for n, m in self.flights], "all": self.pooled.to_dict(),
+            "calibration": self.calibration.to_dict(), "target_construction": dict(self.target_construction),
+            "schema_version": SCHEMA_VERSION})
 
 
 Prediction = tuple[np.ndarray, np.ndarray]
