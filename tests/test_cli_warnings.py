@@ -45,5 +45,5 @@ def test_calibration_of_a_certain_wrong_model_is_none_not_an_overflow():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         out = calibration(y, np.zeros_like(y), np.zeros_like(y))
-    assert out["msse"] == [None, None, None]
-    assert out["within_1sigma"] == [0.0, 0.0, 0.0]
+    assert out.to_dict()["msse"] == [None, None, None]
+    assert out.to_dict()["within_1sigma"] == [0.0, 0.0, 0.0]

@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import math
 
@@ -8,8 +9,10 @@ import qlog.io
 from qlog.errors import MissingDataError
 from qlog.export import export_c, load_model
 from qlog.fit.pipeline import apply_model, fit_flights, split_masks
+from qlog.fit.report import FitReport, SplitMetrics
 from qlog.models import BayesianLinearRegression, SparseSpectrumGP
 from qlog.sim import simulate
+from qlog.viz.fit_png import write_fit_png
 
 QUAD = {"quadratic_drag": {"c": [0.05, 0.05, 0.02]}}
 LIN = {"linear_drag": {"d": [0.4, 0.4, 0.1]}}
@@ -115,7 +118,7 @@ def test_save_and_apply_to_another_flight(fits, fast8, fast8_other, tmp_path):
     assert loaded.target["components"] == [f"accel_disturbance_w_{a}_m_s2" for a in "xyz"]
     assert {p.name for p in export_c(loaded, tmp_path / "c")} >= {"qlog_model.h", "qlog_model.c"}
     assert loaded.meta["fit"]["holdout"]["rms_after"] == fits["ssgpr"].to_dict()["holdout"]["rms_after"]
-    out = apply_model(loaded, fast8_other.flight, fast8.vehicle)
+    out = apply_model(loaded, fast8_other.flight, fast8.vehicle).to_dict()
     # measured: 0.87 on the other flight (same vehicle and drag, another seed and length)
     assert out["all"]["reduction_norm"] >= 0.75
     assert out["flights"][0]["n"] == out["all"]["n"] > 1000
@@ -162,8 +165,26 @@ def test_missing_odometry_asks_for_velocity(fast8):
     assert body["baselines"]["observer"] is None
 
 
+def test_report_is_a_frozen_typed_record(fits, tmp_path):
+    res = fits["ssgpr"]
+    r = res.report
+    assert isinstance(r, FitReport) and isinstance(r.holdout, SplitMetrics)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.model = "linear"
+    d = res.to_dict()
+    assert d["schema_version"] == 1 and list(d)[-2:] == ["baselines", "schema_version"]
+    assert d["holdout"]["rms_after"] == list(r.holdout.rms_after) and d["train"]["label"] == r.train.label
+    assert d["baselines"]["model"]["lag_ms"] == list(r.baselines.model_lag_ms)
+    assert r.baselines.observer is not None and d["baselines"]["observer"]["kind"] == r.baselines.observer.kind
+    d["holdout"]["rms_after"][0] = -1.0  # a copy: the record does not change
+    assert r.holdout.rms_after[0] != -1.0
+    # model.json carries the report itself (no schema_version inside its meta)
+    meta = load_model(res.save(tmp_path / "m.json")).meta["fit"]
+    assert meta == r.to_dict() and "schema_version" not in meta
+
+
 def test_png_report(fits, tmp_path):
-    p = fits["ssgpr"].write_png(tmp_path / "fit.png")
+    p = write_fit_png(fits["ssgpr"], tmp_path / "fit.png")
     assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 20_000
     assert [q.name for q in tmp_path.iterdir()] == ["fit.png"]
 
