@@ -13,7 +13,7 @@ the same function runs as plain Python on ``bytes`` and lists.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -359,7 +359,7 @@ def _jit() -> Callable[..., Any] | None:
     return njit(cache=True, nogil=True)(decode_log)
 
 
-DECODER: Callable[..., Any] | None = None
+DECODER: Callable[..., Any] | Literal[False] | None = None
 """The compiled decoder (set on first use); ``False`` when numba is unavailable."""
 
 
@@ -403,9 +403,9 @@ def run(data: bytes, enc: np.ndarray, pred: np.ndarray, sgn: np.ndarray, nfields
                  scratch[0], scratch[1], scratch[2], scratch[3], scratch[4][:2], scratch[5][:8],
                  np.zeros(3, dtype=np.int64))
         else:
-            buf = bytes(data) + bytes(PAD)
+            padded = bytes(data) + bytes(PAD)
             lists = [[0] * MAX_FIELDS for _ in range(4)]
-            decode_log(buf, n, enc.tolist(), pred.tolist(), sgn.tolist(), nfields.tolist(), cfg.tolist(), main,
+            decode_log(padded, n, enc.tolist(), pred.tolist(), sgn.tolist(), nfields.tolist(), cfg.tolist(), main,
                        slow, slow_at, events, lost, stats, lists[0], lists[1], lists[2], lists[3], [0, 0],
                        [0] * 8, [0, 0, 0])
         if stats[STATUS] == 0 or cap > n + 64:

@@ -142,7 +142,8 @@ def parse_header(data: bytes, start: int, end: int) -> Header:
             if garbage >= 0:
                 h.damaged.append((garbage, p, "bytes between header lines that are not a header line"))
                 garbage = -1
-            p = _PADDING.match(data, p).end()
+            pad = _PADDING.match(data, p)  # matches: data[p] is 0x00 or 0xFF
+            p = pad.end() if pad is not None else p + 1
             continue
         if garbage < 0:
             garbage = p
@@ -192,7 +193,11 @@ def _header_line(h: Header, data: bytes, p: int, nl: int) -> None:
         h.lines[name] = (p, nl + 1)
         return
     m = _FIELD.match(key)
+    if m is None:  # FIELD_KEYS are the names _FIELD matches; a key outside them is a damaged line
+        h.damaged.append((p, nl + 1, f"damaged header line {_show(raw)}"))
+        return
     frame, what = m.group(1), m.group(2)
+    items: list[str] | list[int]
     if what == "name":
         items = [re.sub(r"^gyroData", "gyroADC", x) for x in value.split(",")]
         ok = all(_NAME.match(x) for x in items)

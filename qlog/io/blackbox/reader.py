@@ -59,6 +59,13 @@ class Log:
     def ok(self) -> bool:
         return not self.reason
 
+    @property
+    def decoded(self) -> dict[str, Any]:
+        """The decoder's arrays (:func:`qlog.io.blackbox.decode.run`); every usable log has them."""
+        if self.result is None:
+            raise ValueError(f"log {self.index} was not decoded ({self.reason or 'no reason given'})")
+        return self.result
+
 
 def detect(path: Path) -> bool:
     """A file whose first 64 KiB hold a blackbox log header line."""
@@ -106,8 +113,8 @@ def read(path: Path, options: ImportOptions) -> Flight:
                              + (" ..." if len(logs) > 5 else ""))
     _report_bad(logs, rep)
     for lg in good:
-        lg.streams = series(lg.header, Columns(lg.header.frames["I"]["name"], lg.result["main"]),
-                            lg.result["main"][:, 1].astype(np.float64), rep)
+        lg.streams = series(lg.header, Columns(lg.header.frames["I"]["name"], lg.decoded["main"]),
+                            lg.decoded["main"][:, 1].astype(np.float64), rep)
     _place(good, rep)
     t0_us = int(min(min(s.t_us[0] for s in lg.streams.values()) + lg.offset_us for lg in good
                     if lg.streams))
@@ -207,10 +214,10 @@ def _decode(data: bytes, k: int, headers: list[bh.Header], plans: list[Any], rep
 
 
 def _events(lg: Log, rep: ImportReport) -> None:
-    ev = lg.result["events"]
+    ev = lg.decoded["events"]
     if not len(ev) or lg.reason:
         return
-    kinds = defaultdict(int)
+    kinds: defaultdict[str, int] = defaultdict(int)
     for t, *_ in ev:
         kinds[_EVENT_NAMES.get(int(t), f"event {int(t)}")] += 1
     rep.notes.append(f"log {lg.index} events: " + ", ".join(f"{k} x{v}" for k, v in kinds.items()))
@@ -291,7 +298,7 @@ def _summary(lg: Log, t0_us: int) -> dict[str, Any]:
         lo = min(s.t_us[0] for s in lg.streams.values()) + lg.offset_us
         hi = max(s.t_us[-1] for s in lg.streams.values()) + lg.offset_us
         d.update(t_start_s=float((lo - t0_us) * 1e-6), t_end_s=float((hi - t0_us) * 1e-6),
-                 duration_s=float((hi - lo) * 1e-6), offset_s=lg.offset_us * 1e-6, frames=len(lg.result["main"]))
+                 duration_s=float((hi - lo) * 1e-6), offset_s=lg.offset_us * 1e-6, frames=len(lg.decoded["main"]))
     elif lg.ok:
         d.update(kept=False, reason="no importable fields")
     return d

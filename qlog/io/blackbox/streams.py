@@ -152,6 +152,8 @@ def _motors(h: Header, cols: Columns, t_us: np.ndarray, mode: str | None, rep: I
     attrs: dict[str, Any] = {}
     if n:
         m = cols.vec("motor[%d]", n)
+        lo: float
+        hi: float
         proto = h.get_int("motor_pwm_protocol", h.get_int("fast_pwm_protocol", 0))
         if proto >= DIGITAL_FIRST_PROTOCOL:
             lo, hi, what = DSHOT_MIN, DSHOT_MAX, "DShot 48-2047"

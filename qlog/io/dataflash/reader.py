@@ -193,9 +193,12 @@ def _end_evidence(msgs: dict[str, dict[str, Any]], t0_us: float, rep: ImportRepo
     land = last((dfs.EV_NOT_LANDED, dfs.EV_LAND_COMPLETE))
     if arm is not None and arm[0] == dfs.EV_DISARMED:
         return None
-    if arm is not None or (land is not None and land[0] == dfs.EV_NOT_LANDED):
-        what = (f"armed (ARMED event at {at(arm[1])}, no DISARMED after it)" if arm is not None else
-                f"airborne (NOT_LANDED event at {at(land[1])}, no LAND_COMPLETE or DISARMED after it)")
+    what = None
+    if arm is not None:
+        what = f"armed (ARMED event at {at(arm[1])}, no DISARMED after it)"
+    elif land is not None and land[0] == dfs.EV_NOT_LANDED:
+        what = f"airborne (NOT_LANDED event at {at(land[1])}, no LAND_COMPLETE or DISARMED after it)"
+    if what is not None:
         rep.truncated_reason = (f"the log ends while the vehicle is {what}: the file was cut or logging stopped "
                                 f"before disarming")
         return None
@@ -263,7 +266,7 @@ class Params:
     """PARM messages: the first value of each parameter and the later changes (t_us, name, value)."""
 
     def __init__(self) -> None:
-        self.first: dict[str, float] = {}
+        self.first: dict[str, float | str] = {}  # a non-finite value as its text ("nan"), for JSON
         self._changes: list[tuple[float, str, float]] = []
 
     def add(self, t_us: float | None, name: str, value: float) -> None:

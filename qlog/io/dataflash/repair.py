@@ -80,8 +80,12 @@ def drop_time_spikes(msgs: dict[str, dict[str, Any]], rep: ImportReport, lose: A
     of their type (worst first), or lies beyond MAX_BOOT_US: pymavlink resynchronises on any a3 95 pair, so
     inside damaged bytes it can decode a message of garbage. ``lose(rep, start, end, reason)`` records them."""
     for name, cols in msgs.items():
-        t = cols.get("TimeUS") if "TimeUS" in cols else (cols.get("TimeMS") * 1000.0 if "TimeMS" in cols and
-                                                        name not in ("GPS", "GPS2") else None)
+        if "TimeUS" in cols:
+            t = cols["TimeUS"]
+        elif "TimeMS" in cols and name not in ("GPS", "GPS2"):
+            t = cols["TimeMS"] * 1000.0
+        else:
+            continue
         if t is None or len(t) < 2:
             continue
         bad = ~np.isfinite(t) | (t < 0) | (t > MAX_BOOT_US)

@@ -8,7 +8,7 @@ ArduPilot's body frame is FRD and its navigation frame NED (as PX4's); every cha
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 
@@ -45,7 +45,7 @@ def _vec(cols: Mapping[str, Any], names: str) -> np.ndarray:
     return np.stack([cols[n] for n in names.split(",")], axis=1)
 
 
-def _has(cols: Mapping[str, Any] | None, names: str) -> bool:
+def _has(cols: Mapping[str, Any] | None, names: str) -> TypeGuard[Mapping[str, Any]]:
     return cols is not None and all(n in cols for n in names.split(","))
 
 
@@ -214,10 +214,13 @@ def _motors(msgs: Mapping[str, Mapping[str, Any]], params: Any, rep: ImportRepor
 
 def _esc(c: Mapping[str, Any] | None, n: int, rep: ImportReport) -> tuple[np.ndarray, np.ndarray, dict] | None:
     """ESC telemetry RPM: every instance interpolated to instance 0's stamps (inside their common span)."""
-    if not _has(c, "RPM") or _instance(c) is None:
+    if not _has(c, "RPM"):
         return None
     t_all, tf = _time(c)
-    inst = _instance(c).astype(int)
+    inst_col = _instance(c)
+    if inst_col is None or t_all is None:
+        return None
+    inst = inst_col.astype(int)
     ids = sorted(set(inst.tolist()))[: n or None]
     ts = [np.unique(t_all[inst == k], return_index=True) for k in ids]
     series = [(tk, np.abs(c["RPM"][inst == k][ix])) for k, (tk, ix) in zip(ids, ts)]

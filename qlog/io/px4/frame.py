@@ -178,7 +178,7 @@ class _Framer:
         if typ == 68:  # D
             sub = self.subs.get(struct.unpack_from("<H", buf, pos + 3)[0]) if pos + 5 <= self.n else None
             known = sub is not None and not sub.undecodable
-            if known and not sub.lo <= size - 2 <= sub.hi:
+            if sub is not None and known and not sub.lo <= size - 2 <= sub.hi:
                 return ("bad" if end > self.n else "soft"), end
             return ("tail" if end > self.n else "ok" if known else "soft"), end
         if end > self.n:
@@ -341,6 +341,9 @@ class _Framer:
                 self.skip("format message after the definitions (pyulog ignores it)")
                 return
             m = _FORMAT.fullmatch(p)
+            if m is None:  # classify() accepted it as a format message; lose it rather than fail
+                self.lose(pos, end, "damaged 'F' message")
+                return
             fields = []
             for item in filter(None, m.group(2).decode().split(";")):
                 t, name = item.split(" ")

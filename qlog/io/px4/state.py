@@ -112,7 +112,7 @@ def odometry(tp: Topics, rep: ImportReport, suffix: str = "") -> dict[str, Serie
                 rep.skip(f"{att_topic}: no body rates within {ATTITUDE_MAX_GAP_S} s", int(np.count_nonzero(~ok)))
         if np.any(keep):
             attrs = {**att.attrs, "rate_derived": False, "stamps": att_topic}
-            if "rate_b_rad_s" in fields:
+            if rates is not None and "rate_b_rad_s" in fields:
                 attrs["rate_source"] = rates.attrs["source"]
             name = f"{base}_att" if base in out else base
             out[name] = Series(att.t_us[keep], {k: v[keep] for k, v in fields.items()}, attrs,

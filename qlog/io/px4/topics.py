@@ -10,13 +10,21 @@ from __future__ import annotations
 import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol, TypeGuard
 
 import numpy as np
 
 from qlog import rotations as rot
 from qlog.errors import MissingDataError
 from qlog.io.report import ImportReport, sanitize_time
+
+
+class Dataset(Protocol):
+    """The parts of a pyulog ``ULog.Data`` (one instance of one topic) the importer reads."""
+
+    name: str
+    multi_id: int
+    data: dict[str, np.ndarray]
 
 
 @dataclass
@@ -71,7 +79,7 @@ class Topics:
 
     def __init__(self, data_list: Sequence[Any], rep: ImportReport, mapping: Mapping[str, str] | None = None):
         self.rep = rep
-        self.by_name: dict[str, list[Any]] = {}
+        self.by_name: dict[str, list[Dataset]] = {}
         for d in data_list:
             if "timestamp" in d.data and len(d.data["timestamp"]):
                 self.by_name.setdefault(d.name, []).append(d)
@@ -85,8 +93,8 @@ class Topics:
     def summary(self) -> str:
         return ", ".join(f"{n}[{','.join(str(d.multi_id) for d in ds)}]" for n, ds in sorted(self.by_name.items()))
 
-    def pick(self, name: str, score: Callable[[Any], float] | None = None,
-             rep: ImportReport | None = None) -> Any | None:
+    def pick(self, name: str, score: Callable[[Dataset], float] | None = None,
+             rep: ImportReport | None = None) -> Dataset | None:
         """The instance of ``name`` with most data (or the best ``score``); notes the choice in ``rep``."""
         rep = rep or self.rep
         cands = self.by_name.get(name, [])
@@ -108,11 +116,11 @@ class Topics:
         return best
 
 
-def _rows(d: Any) -> float:
+def _rows(d: Dataset) -> float:
     return float(np.count_nonzero(d.data["timestamp"]))
 
 
-def stamps(d: Any) -> tuple[np.ndarray, str]:
+def stamps(d: Dataset) -> tuple[np.ndarray, str]:
     """The sample time of each row: ``timestamp_sample`` where logged (all non-zero), else ``timestamp``."""
     ts = d.data.get("timestamp_sample")
     if ts is not None and np.all(ts > 0):
@@ -120,7 +128,8 @@ def stamps(d: Any) -> tuple[np.ndarray, str]:
     return f64(d.data["timestamp"]), "timestamp"
 
 
-def has(d: Any, *names: str) -> bool:
+def has(d: Dataset | None, *names: str) -> TypeGuard[Dataset]:
+    """``d`` is logged and has every field of ``names``."""
     return d is not None and all(n in d.data for n in names)
 
 
@@ -130,13 +139,13 @@ def f64(a: np.ndarray) -> np.ndarray:
         return np.asarray(a).astype(np.float64)
 
 
-def vec(d: Any, fmt: str, n: int = 3) -> np.ndarray:
+def vec(d: Dataset, fmt: str, n: int = 3) -> np.ndarray:
     """(N, n) float64 of the fields ``fmt % i`` (``"gyro_rad[%d]"``) or of the names in ``fmt`` split by ','."""
     names = fmt.split(",") if "," in fmt else [fmt % i for i in range(n)]
     return np.stack([f64(d.data[k]) for k in names], axis=1)
 
 
-def source_attrs(d: Any, time_field: str) -> dict[str, Any]:
+def source_attrs(d: Dataset, time_field: str) -> dict[str, Any]:
     return {"source": f"{d.name}[{d.multi_id}]", "time_field": time_field}
 
 

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from qlog import rotations as rot
-from qlog.flight import Flight
+from qlog.flight import Battery, Flight, Imu, Motors, Odometry, Stream, Thrust
+from qlog.io.typed import stream_as
 
 MAGIC = b"ULog\x01\x12\x35"
 SYNC = b"\x2f\x73\x13\x20\x25\x0c\xbb\x12"
@@ -45,6 +46,9 @@ FORMATS = {
 }
 """Message formats written: a subset of each PX4 message's fields, with PX4's names and types."""
 
+Column = np.ndarray | float
+"""One column of a topic's rows: (N,) values, or one value for every row."""
+
 
 def _flat(name: str, prefix: str = "") -> list[tuple[str, str]]:
     """Flattened (field name, numpy type) of a format, nested types expanded as pyulog does."""
@@ -59,7 +63,7 @@ def _flat(name: str, prefix: str = "") -> list[tuple[str, str]]:
     return out
 
 
-def _rows(topic: str, columns: Mapping[str, np.ndarray], n: int) -> np.ndarray:
+def _rows(topic: str, columns: Mapping[str, Column], n: int) -> np.ndarray:
     dt = np.dtype(_flat(topic))
     arr = np.zeros(n, dtype=dt)
     for k, v in columns.items():
@@ -83,20 +87,20 @@ def _vec_cols(name: str, a: np.ndarray) -> dict[str, np.ndarray]:
 def _topics(flight: Flight, t0_us: int, fifo_samples: int,
             accel_relative_us: np.ndarray | int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """topic -> (timestamps us (N,), structured rows (N,))."""
-    def us(s) -> np.ndarray:
+    def us(s: Stream) -> np.ndarray:
         return t0_us + np.round(s.t_s * 1e6).astype(np.int64)
 
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    imu = flight.imu
+    imu = stream_as(flight, "imu", Imu)
     if imu is not None:
         t = us(imu)
-        cols = {"timestamp": t, "accelerometer_timestamp_relative": accel_relative_us}
+        cols: dict[str, Column] = {"timestamp": t, "accelerometer_timestamp_relative": accel_relative_us}
         if imu.gyro_b_rad_s is not None:
             cols.update(_vec_cols("gyro_rad", rot.frd_to_flu(imu.gyro_b_rad_s)))
         if imu.accel_b_m_s2 is not None:
             cols.update(_vec_cols("accelerometer_m_s2", rot.frd_to_flu(imu.accel_b_m_s2)))
         out["sensor_combined"] = (t, _rows("sensor_combined", cols, len(t)))
-    raw = flight.get("imu_raw")
+    raw = stream_as(flight, "imu_raw", Imu)
     if raw is not None and fifo_samples and raw.gyro_b_rad_s is not None:
         n = len(raw) // fifo_samples
         t = us(raw)[: n * fifo_samples].reshape(n, fifo_samples)
@@ -110,7 +114,7 @@ def _topics(flight: Flight, t0_us: int, fifo_samples: int,
             cols.update(_vec_cols(ax, q))
         out["sensor_gyro_fifo"] = (t[:, -1], _rows("sensor_gyro_fifo", cols, n))
     for stream, suffix in (("odometry", ""), ("odometry_groundtruth", "_groundtruth")):
-        o = flight.get(stream)
+        o = stream_as(flight, stream, Odometry)
         if o is None:
             continue
         t = us(o)
@@ -126,7 +130,7 @@ def _topics(flight: Flight, t0_us: int, fifo_samples: int,
         if o.rate_b_rad_s is not None:
             cols = {"timestamp": t, "timestamp_sample": t, **_vec_cols("xyz", rot.frd_to_flu(o.rate_b_rad_s))}
             out["vehicle_angular_velocity" + suffix] = (t, _rows("vehicle_angular_velocity", cols, len(t)))
-    m = flight.motors
+    m = stream_as(flight, "motors", Motors)
     if m is not None:
         t = us(m)
         if m.rpm is not None:
@@ -142,12 +146,12 @@ def _topics(flight: Flight, t0_us: int, fifo_samples: int,
             c[:, : m.command_norm.shape[1]] = m.command_norm
             out["actuator_motors"] = (t, _rows("actuator_motors", {"timestamp": t, "timestamp_sample": t,
                                                                    **_vec_cols("control", c)}, len(t)))
-    th = flight.thrust
+    th = stream_as(flight, "thrust", Thrust)
     if th is not None and th.thrust_norm is not None:
         t = us(th)
         cols = {"timestamp": t, "timestamp_sample": t, "xyz[2]": -th.thrust_norm}
         out["vehicle_thrust_setpoint"] = (t, _rows("vehicle_thrust_setpoint", cols, len(t)))
-    b = flight.battery
+    b = stream_as(flight, "battery", Battery)
     if b is not None:
         t = us(b)
         cols = {"timestamp": t, "voltage_v": b.voltage_v if b.voltage_v is not None else 0.0,
@@ -191,9 +195,9 @@ def write_ulog(path: str | Path, flight: Flight, *, landed: tuple[np.ndarray, np
     nested = {n for n in FORMATS if any(f"{n}[" in FORMATS[m] for m in FORMATS)}
     for name in sorted(nested | set(topics)):
         defs += _msg("F", f"{name}:{FORMATS[name.removesuffix('_groundtruth')]}".encode())
-    for k, v in {"sys_name": "PX4", "ver_hw": "QLOG_SIM", **(info or {})}.items():
-        b = str(v).encode()
-        defs += _msg("I", _key_value(f"char[{len(b)}]", k, b))
+    for key, value in {"sys_name": "PX4", "ver_hw": "QLOG_SIM", **(info or {})}.items():
+        b = str(value).encode()
+        defs += _msg("I", _key_value(f"char[{len(b)}]", key, b))
     for k, v in (params or {}).items():
         is_int = isinstance(v, (int, np.integer)) and not isinstance(v, bool)
         defs += _msg("P", _key_value("int32_t" if is_int else "float", k,
@@ -211,15 +215,15 @@ def write_ulog(path: str | Path, flight: Flight, *, landed: tuple[np.ndarray, np
     body = bytearray()
     split_at = None if appended_at is None else t0_us + round(appended_at * 1e6)
     offset = 0
-    for k, (t, _, data) in enumerate(events):
-        if split_at is not None and t >= split_at:
+    for j, (t_us, _, data) in enumerate(events):
+        if split_at is not None and t_us >= split_at:
             body += data[: len(data) // 2]  # the crash: half a message, then the appended hardfault log
             offset = len(defs) + len(body)
             text = b"hardfault_log: qlog test crash dump"
             body += _msg("M", bytes([0]) + _key_value(f"char[{len(text)}]", "hardfault_plain", text))
             break
         body += data
-        if sync_every and k % sync_every == sync_every - 1:
+        if sync_every and j % sync_every == sync_every - 1:
             body += _msg("S", SYNC)
     if offset:
         defs[flags_at + 3 + 8] = 1  # incompat_flags[0] bit 0: DATA_APPENDED

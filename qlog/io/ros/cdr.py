@@ -24,6 +24,8 @@ from rosbags.interfaces import Nodetype
 from rosbags.serde import SerdeError
 from rosbags.typesys.base import normalize_fieldname
 
+from qlog.errors import QlogError
+
 _DTYPE = {"bool": "?", "byte": "u1", "char": "u1", "int8": "i1", "uint8": "u1", "int16": "i2",
           "uint16": "u2", "int32": "i4", "uint32": "u4", "int64": "i8", "uint64": "u8",
           "float32": "f4", "float64": "f8"}
@@ -326,7 +328,7 @@ def _run(cur: _Cursor, ops: Sequence[_Op], cols: dict[str, Any]) -> bool:
                 for j, p in enumerate(op.paths):
                     if p is not None:
                         _put(cols, p, op.slot, v[:, j])
-            else:
+            elif op.paths[0] is not None:  # an array: one path, and not all paths are None
                 _put(cols, op.paths[0], op.slot, cur.take(op.dtype, op.count))
         elif op.kind == "str":
             length = cur.take("u4")[:, 0].astype(np.int64)
@@ -482,25 +484,42 @@ def _merge(n: int, parts: list[tuple[np.ndarray, dict[str, Column]]],
         elif len(pieces) == 1 and pieces[0][0].size == n:
             out[p] = pieces[0][1]
         elif isinstance(pieces[0][1], Strings):
-            values: list[str] = []
-            index = np.zeros(n, np.int64)
-            for sel, c in pieces:
-                remap = np.array([_intern(values, s) for s in c.values], np.int64)
-                index[sel] = remap[c.index]
-            out[p] = Strings(tuple(values) or ("",), index)
+            out[p] = _merge_strings(n, p, pieces)
         else:
-            shapes = {c.shape[1:] for _, c in pieces}
-            if len(shapes) == 1:
-                arr = np.zeros((n,) + shapes.pop(), np.result_type(*[c.dtype for _, c in pieces]))
-                for sel, c in pieces:
-                    arr[sel] = c
-            else:
-                arr = np.full((n, max(c.reshape(c.shape[0], -1).shape[1] for _, c in pieces)), np.nan)
-                for sel, c in pieces:
-                    c2 = c.reshape(c.shape[0], -1)
-                    arr[sel, :c2.shape[1]] = c2
-            out[p] = arr
+            out[p] = _merge_arrays(n, p, pieces)
     return out
+
+
+def _merge_strings(n: int, path: str, pieces: list[tuple[np.ndarray, Column]]) -> Strings:
+    """One string column of n messages from the (message indices, column) of each message layout."""
+    values: list[str] = []
+    index = np.zeros(n, np.int64)
+    for sel, c in pieces:
+        if not isinstance(c, Strings):
+            raise QlogError(f"field {path}: text in one message definition and numbers in another")
+        remap = np.array([_intern(values, s) for s in c.values], np.int64)
+        index[sel] = remap[c.index]
+    return Strings(tuple(values) or ("",), index)
+
+
+def _merge_arrays(n: int, path: str, pieces: list[tuple[np.ndarray, Column]]) -> np.ndarray:
+    """One numeric column of n messages; rows of different widths are padded with NaN."""
+    arrays: list[tuple[np.ndarray, np.ndarray]] = []
+    for sel, c in pieces:
+        if isinstance(c, Strings):
+            raise QlogError(f"field {path}: numbers in one message definition and text in another")
+        arrays.append((sel, c))
+    shapes = {c.shape[1:] for _, c in arrays}
+    if len(shapes) == 1:
+        arr = np.zeros((n,) + shapes.pop(), np.result_type(*[c.dtype for _, c in arrays]))
+        for sel, c in arrays:
+            arr[sel] = c
+    else:
+        arr = np.full((n, max(c.reshape(c.shape[0], -1).shape[1] for _, c in arrays)), np.nan)
+        for sel, c in arrays:
+            c2 = c.reshape(c.shape[0], -1)
+            arr[sel, :c2.shape[1]] = c2
+    return arr
 
 
 def _intern(values: list[str], s: str) -> int:

@@ -92,6 +92,11 @@ def _vec(c: Columns, prefix: str, names: str = "xyz") -> np.ndarray:
     return np.stack([np.asarray(c[f"{prefix}.{k}"], dtype=float) for k in names], axis=1)
 
 
+def _cols(c: Columns, *names: str) -> np.ndarray:
+    """(N, len(names)) float64 of the named scalar columns."""
+    return np.stack([np.asarray(c[k], dtype=float) for k in names], axis=1)
+
+
 def _stamp(c: Columns, prefix: str = "header.stamp") -> np.ndarray:
     sec = np.asarray(c[prefix + ".sec"], np.int64)
     return sec * 1_000_000_000 + np.asarray(c[prefix + ".nanosec"], np.int64)
@@ -296,10 +301,9 @@ def _vehicle_odometry_paths(have: frozenset[str]) -> tuple[str, ...] | None:
 
 def _vehicle_odometry(c: Columns, topic: str, mode: str) -> Extracted:
     old = "position" not in c
-    pos = np.stack([c["x"], c["y"], c["z"]], 1).astype(float) if old else np.asarray(c["position"], float)
-    vel = np.stack([c["vx"], c["vy"], c["vz"]], 1).astype(float) if old else np.asarray(c["velocity"], float)
-    rate = (np.stack([c["rollspeed"], c["pitchspeed"], c["yawspeed"]], 1).astype(float) if old
-            else np.asarray(c["angular_velocity"], float))
+    pos = _cols(c, "x", "y", "z") if old else np.asarray(c["position"], float)
+    vel = _cols(c, "vx", "vy", "vz") if old else np.asarray(c["velocity"], float)
+    rate = _cols(c, "rollspeed", "pitchspeed", "yawspeed") if old else np.asarray(c["angular_velocity"], float)
     q_ned_frd = np.asarray(c["q"], float)
     vframe = np.asarray(c["velocity_frame"], np.int64)
     body_vel = vframe == 3                              # BODY_FRD in both layouts

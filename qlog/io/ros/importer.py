@@ -101,7 +101,7 @@ class TopicLog:
         if mapped is not None and conv is None:
             raise QlogError(f"{self.path}: --map {mapped}={topic}: message type {msgtype} has no converter "
                             f"(known: {', '.join(sorted(_known_types()))})")
-        if mapped is not None and conv.kind != kind_of(mapped):
+        if mapped is not None and conv is not None and conv.kind != kind_of(mapped):
             raise QlogError(f"{self.path}: --map {mapped}={topic}: {msgtype} gives a {conv.kind} stream, "
                             f"not {kind_of(mapped)}")
         static_tf = msgtype in TF_TYPES and is_static_topic(topic)    # a mapped /tf needs /tf_static
@@ -311,10 +311,10 @@ class TopicLog:
             lost = self.report.records_skipped
             if lost:
                 why += f" ({lost} message(s) skipped: {', '.join(self.report.skipped_reasons)})"
-        lost = self.report.lost_bytes
-        if lost:
-            why += (f"; the file is damaged ({len(lost)} lost byte range(s), first {lost[0]['start']}.."
-                    f"{lost[0]['end']}: {lost[0]['reason']})")
+        ranges = self.report.lost_bytes
+        if ranges:
+            why += (f"; the file is damaged ({len(ranges)} lost byte range(s), first {ranges[0]['start']}.."
+                    f"{ranges[0]['end']}: {ranges[0]['reason']})")
         elif self.report.truncated_tail_bytes:
             why += f"; the file is truncated ({self.report.truncated_tail_bytes} tail bytes unreadable)"
         gone = self.report.missing_bytes
@@ -363,9 +363,13 @@ class TopicLog:
         if not t.series.n:
             rep.unavailable[stream] = f"{t.name} has no decodable messages"
             return None
+        conv = t.converter
+        if conv is None:  # set aside after its messages were gathered (a definition it cannot decode)
+            rep.unavailable[stream] = f"{t.name}: {t.msgtype} has no converter"
+            return None
         log_ns, ext, notes = t.series.result()
         rep.notes.extend(f"{stream}: {n}" for n in notes)
-        ext = t.converter.finish(ext)
+        ext = conv.finish(ext)
         ok = np.ones(log_ns.size, bool)
         for name, a in list(ext.fields.items()):
             finite = np.isfinite(a).reshape(a.shape[0], -1).all(axis=1)
@@ -501,8 +505,9 @@ class _Series:
                 self.store = {k: np.empty((self.expected,) + v.shape[1:], v.dtype) for k, v in arrays.items()}
             except MemoryError:
                 self.expected = None
-        st = self.store
-        if st is not None and st.keys() == arrays.keys() and self.filled + nb <= self.expected and all(
+        st, expected = self.store, self.expected
+        fits = st is not None and expected is not None and self.filled + nb <= expected
+        if st is not None and fits and st.keys() == arrays.keys() and all(
                 st[k].shape[1:] == v.shape[1:] and st[k].dtype == v.dtype for k, v in arrays.items()):
             for k, v in arrays.items():
                 st[k][self.filled:self.filled + nb] = v

@@ -173,21 +173,21 @@ class _Reader:
         self.chunks += 1
         self.chunk_at[start] = end
         self.compression.add(rec.compression or "none")
-        self.pending = _Pending(start, end, rec)
+        pend = self.pending = _Pending(start, end, rec)
         try:
             data = _decompress(rec)
         except MissingDependencyError:
             raise
         except Exception as e:  # noqa: BLE001 - any decompressor failure is damage in this chunk
-            self._lose_chunk(f"decompression failed ({type(e).__name__}: {one_line(e)})")
+            self._lose_chunk(pend, f"decompression failed ({type(e).__name__}: {one_line(e)})")
             return
         if len(data) != rec.uncompressed_size:
-            self._lose_chunk(f"decompressed to {len(data)} bytes, header says {rec.uncompressed_size}")
+            self._lose_chunk(pend, f"decompressed to {len(data)} bytes, header says {rec.uncompressed_size}")
             return
         if rec.uncompressed_crc and zlib.crc32(data) != rec.uncompressed_crc:
-            self._lose_chunk("CRC mismatch")
+            self._lose_chunk(pend, "CRC mismatch")
             return
-        self.pending.data = data
+        pend.data = data
 
     def message_index(self, body: bytes, end: int) -> None:
         """Collect a message index record of the pending chunk: (channel, log times, offsets)."""
@@ -243,8 +243,7 @@ class _Reader:
             return
         self.schema(rec) if op == _OP_SCHEMA else self.channel(rec)
 
-    def _lose_chunk(self, why: str) -> None:
-        pend = self.pending
+    def _lose_chunk(self, pend: _Pending, why: str) -> None:
         rec = pend.rec
         self.damaged = True
         self.rep.lose(pend.start, pend.end, f"chunk {self.chunks} ({rec.compression or 'uncompressed'}, "
@@ -332,7 +331,7 @@ def walk_records(buf: np.ndarray) -> tuple[tuple[np.ndarray, ...], list[tuple[in
             broken = pos
             break
         op = int(buf[pos])
-        (length,) = struct.unpack_from("<Q", buf, pos + 1)
+        (length,) = struct.unpack_from("<Q", buf.data, pos + 1)
         if op == 0 or op > _MAX_OPCODE or pos + 9 + length > n:
             broken = pos
             break
@@ -366,14 +365,14 @@ def _run_length(buf: np.ndarray, pos: int, stride: int, length: int) -> int:
     run = 1
     while run < min(avail, 8):
         at = pos + stride * run
-        if buf[at] != _OP_MESSAGE or struct.unpack_from("<Q", buf, at + 1)[0] != length:
+        if buf[at] != _OP_MESSAGE or struct.unpack_from("<Q", buf.data, at + 1)[0] != length:
             return run
         run += 1
     k = 16
     while run < avail:
         k = min(k, avail - run)
-        at = pos + stride * (run + np.arange(k, dtype=np.int64))
-        ok = (buf[at] == _OP_MESSAGE) & (_gather_typed(buf, at + 1, "<u8", 1)[:, 0] == length)
+        ats = pos + stride * (run + np.arange(k, dtype=np.int64))
+        ok = (buf[ats] == _OP_MESSAGE) & (_gather_typed(buf, ats + 1, "<u8", 1)[:, 0] == length)
         if ok.all():
             run += k
             k *= 4
@@ -409,7 +408,7 @@ def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humbl
         pos = 8
         mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if size > 8 else None
         try:
-            while pos < size:
+            while mm is not None and pos < size:  # mm is None only for a file of just the magic
                 if pos + 9 > size:
                     rep.truncated_tail_bytes = size - pos
                     break

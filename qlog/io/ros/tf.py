@@ -267,10 +267,10 @@ class TfTree:
     def choose(self, topic: str) -> Choice | None:
         """The child frame that moves and is published most often on ``topic`` (None: no edges)."""
         dynamic, static, _ = self._edges(topic)
-        paths = {c: self._path(c, dynamic, static) for c in dynamic}
-        cands = [e for c, e in dynamic.items() if paths[c] is not None and e.t_ns.size > 1]
+        paths = {c: p for c in dynamic if (p := self._path(c, dynamic, static)) is not None}
+        cands = [e for c, e in dynamic.items() if c in paths and e.t_ns.size > 1]
         if not cands:
-            cands = [e for c, e in dynamic.items() if paths[c] is not None]
+            cands = [e for c, e in dynamic.items() if c in paths]
         if not cands:
             return None
         moving = [e for e in cands if e.travel_m >= MOVE_M]
@@ -306,8 +306,8 @@ class TfTree:
         dynamic, static, notes = self._edges(topic)
         c = self._index.get(_frame_name(child))
         path = None if c is None else self._path(c, dynamic, static)
-        below = [k for k in (path or [])[1:] if k in dynamic]
-        if not below:
+        below = [k for k in path[1:] if k in dynamic] if path is not None else []
+        if path is None or not below:
             raise KeyError(child)
         c = below[-1]
         own = dynamic[c]

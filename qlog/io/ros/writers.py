@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 
 from qlog import rotations as rot
-from qlog.flight import Flight, kind_of
+from qlog.flight import Flight, Imu, Motors, Odometry, kind_of
+from qlog.io.typed import require_as, stream_as
 from qlog.units import rpm_to_rad_s
 
 DEFAULT_TOPICS = {"imu": "/imu", "odometry": "/odom", "motors": None}
@@ -35,12 +36,12 @@ def _topics(flight: Flight, topics: Mapping[str, str | None] | None) -> dict[str
     """Stream name -> topic for the streams to write (kinds imu, odometry, motors, plus "pose")."""
     out = dict(DEFAULT_TOPICS)
     out.update(topics or {})
-    m = flight.motors
+    m = stream_as(flight, "motors", Motors)
     if out.get("motors") is None and m is not None:
         out["motors"] = "/command/motor_speed" if m.attrs.get("rpm_source") == "commanded" else "/motor_speed"
     def writable(name: str) -> bool:
         if name == "pose":
-            return flight.odometry is not None
+            return "odometry" in flight.streams
         return name in flight.streams and kind_of(name) in ("imu", "odometry", "motors")
 
     return {name: topic for name, topic in out.items() if topic and writable(name)}
@@ -81,41 +82,50 @@ def messages(flight: Flight, ros1: bool, topics: Mapping[str, str | None] | None
     makers: list[tuple[str, str, str, np.ndarray, Callable[[int], Any]]] = []
     for name, topic in _topics(flight, topics).items():
         kind = "pose" if name == "pose" else kind_of(name)
-        s = flight.streams["odometry" if name == "pose" else name]
-        n = len(s)
         hs = _stamps(flight, name, header_ns)
+        make: Callable[[int], Any]
         if kind == "imu":
-            g = s.gyro_b_rad_s if s.gyro_b_rad_s is not None else np.zeros((n, 3))
-            a = s.accel_b_m_s2 if s.accel_b_m_s2 is not None else np.zeros((n, 3))
+            s_imu = require_as(flight, name, Imu)
+            n = len(s_imu)
+            g = s_imu.gyro_b_rad_s if s_imu.gyro_b_rad_s is not None else np.zeros((n, 3))
+            a = s_imu.accel_b_m_s2 if s_imu.accel_b_m_s2 is not None else np.zeros((n, 3))
 
-            def make(i: int, hs=hs, g=g, a=a) -> Any:
+            def make_imu(i: int, hs=hs, g=g, a=a) -> Any:
                 return T["sensor_msgs/msg/Imu"](header(hs[i], "imu_link"), quat(0.0, 0.0, 0.0, 1.0), cov_none,
                                                 vec(*g[i]), np.zeros(9), vec(*a[i]), np.zeros(9))
+            make = make_imu
         elif kind in ("odometry", "pose"):
+            s = require_as(flight, "odometry" if name == "pose" else name, Odometry)
+            n = len(s)
             pos = s.pos_w_m if s.pos_w_m is not None else np.zeros((n, 3))
             q = s.q_wb if s.q_wb is not None else np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
             qx = rot.to_xyzw(q)
             v_b = rot.rotate_inverse(q, s.vel_w_m_s) if s.vel_w_m_s is not None else np.zeros((n, 3))
             w_b = s.rate_b_rad_s if s.rate_b_rad_s is not None else np.zeros((n, 3))
             if kind == "pose":
-                def make(i: int, hs=hs, pos=pos, qx=qx) -> Any:
+                def make_pose(i: int, hs=hs, pos=pos, qx=qx) -> Any:
                     return T["geometry_msgs/msg/PoseStamped"](header(hs[i], "world"),
                                                               pose(point(*pos[i]), quat(*qx[i])))
+                make = make_pose
             else:
-                def make(i: int, hs=hs, pos=pos, qx=qx, v_b=v_b, w_b=w_b) -> Any:
+                def make_odometry(i: int, hs=hs, pos=pos, qx=qx, v_b=v_b, w_b=w_b) -> Any:
                     return T["nav_msgs/msg/Odometry"](
                         header(hs[i], "odom"), "base_link",
                         T["geometry_msgs/msg/PoseWithCovariance"](pose(point(*pos[i]), quat(*qx[i])),
                                                                   np.zeros(36)),
                         T["geometry_msgs/msg/TwistWithCovariance"](
                             T["geometry_msgs/msg/Twist"](vec(*v_b[i]), vec(*w_b[i])), np.zeros(36)))
+                make = make_odometry
         else:
-            w = rpm_to_rad_s(s.rpm) if s.rpm is not None else np.zeros((n, 0))
-            u = s.command_norm if s.command_norm is not None else np.zeros((n, 0))
+            s_m = require_as(flight, name, Motors)
+            n = len(s_m)
+            w = rpm_to_rad_s(s_m.rpm) if s_m.rpm is not None else np.zeros((n, 0))
+            u = s_m.command_norm if s_m.command_norm is not None else np.zeros((n, 0))
 
-            def make(i: int, hs=hs, w=w, u=u) -> Any:
+            def make_motors(i: int, hs=hs, w=w, u=u) -> Any:
                 return T["mav_msgs/msg/Actuators"](header(hs[i], "base_link"), np.zeros(0), w[i].copy(),
                                                    u[i].copy())
+            make = make_motors
         makers.append((name, topic, MSGTYPES[kind], hs, make))
     order = []
     for k, (name, _, _, hs, _) in enumerate(makers):
@@ -237,18 +247,18 @@ def write_messages(path: str | Path, container: str, msgs: Iterator[tuple[str, s
         return p
     conns: dict[str, Any] = {}
     if container == "rosbag1":
-        with Writer1(p) as w:
+        with Writer1(p) as w1:
             for topic, msgtype, lt, msg in msgs:
                 if topic not in conns:
-                    conns[topic] = w.add_connection(topic, msgtype, typestore=ts)
-                w.write(conns[topic], lt, ts.serialize_ros1(msg, msgtype))
+                    conns[topic] = w1.add_connection(topic, msgtype, typestore=ts)
+                w1.write(conns[topic], lt, ts.serialize_ros1(msg, msgtype))
         return p
     plugin = {"rosbag2": StoragePlugin.SQLITE3, "rosbag2-mcap": StoragePlugin.MCAP}[container]
-    with Writer2(p, version=9, storage_plugin=plugin) as w:
+    with Writer2(p, version=9, storage_plugin=plugin) as w2:
         for topic, msgtype, lt, msg in msgs:
             if topic not in conns:
-                conns[topic] = w.add_connection(topic, msgtype, typestore=ts)
-            w.write(conns[topic], lt, ts.serialize_cdr(msg, msgtype))
+                conns[topic] = w2.add_connection(topic, msgtype, typestore=ts)
+            w2.write(conns[topic], lt, ts.serialize_cdr(msg, msgtype))
     return p
 
 

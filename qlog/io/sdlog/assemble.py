@@ -45,11 +45,11 @@ def assemble_flight(path: Path, dec: Decoded, layout: Layout, scales: dict[str, 
     unit = {1: "ns", 1000: "us", 1_000_000: "ms"}[schema.time_unit_ns]
     per_s = float(1_000_000_000 // schema.time_unit_ns)  # divide, so that t_s = (t_us - t0_us) / 1e6 exactly
     timed = [r for r in schema.records if r.time_field]
-    inherit = [r for r in schema.records if r.time_from]
+    inherit = [(r, r.time_from) for r in schema.records if r.time_from]
     rep = ImportReport(format="sdlog", layout=layout.name, notes=list(dec.notes))
     rep.time_source = ("record timestamps (" + ", ".join(f"type {r.type_id} {r.name}" for r in timed) + ")"
                        + "".join(f"; type {r.type_id} takes the preceding type "
-                                 f"{schema.record(r.time_from).type_id}'s time" for r in inherit))
+                                 f"{schema.record(parent).type_id}'s time" for r, parent in inherit))
     rep.conversions.append(f"time {unit} since boot -> s since the first record "
                            f"(t0_ns = first stamp x {schema.time_unit_ns})")
     streams = {}
@@ -84,7 +84,7 @@ def assemble_flight(path: Path, dec: Decoded, layout: Layout, scales: dict[str, 
             if fm.saturation and hits is not None:
                 cols = field_columns(kind_of(r.stream), fm.stream_field, int(np.size(hits)))
                 sr.saturation.update(zip(cols, (int(h) for h in np.atleast_1d(hits))))
-            rep.conversions.append(_conversion(r, fm.record_field, fm.stream_field, scale))
+            rep.conversions.append(_conversion(r, r.stream, fm.record_field, fm.stream_field, scale))
         if index is not None:
             t_raw = t_raw[index]
         np.subtract(t_raw, dec.t_first, out=t_raw)
@@ -112,16 +112,16 @@ def assemble_flight(path: Path, dec: Decoded, layout: Layout, scales: dict[str, 
     return finish_report(flight, rep, nominal_hz=nominal)
 
 
-def _conversion(r: RecordSpec, field: str, stream_field: str, scale: float | None) -> str:
-    kind = kind_of(r.stream)
+def _conversion(r: RecordSpec, stream: str, field: str, stream_field: str, scale: float | None) -> str:
+    kind = kind_of(stream)
     unit = next((f["unit"] for f in stream_fields(kind) if f["name"] == stream_field), "")
     code = TYPE_NAMES[next(c for n, c, _ in r.fields if n == field)]
     frame = "; firmware IMU axes taken as body FLU" if kind == "imu" else ""
     src = f"{r.name}.{field}"
     if scale:
-        return f"{src} LSB x {scale:.6g} -> {unit} ({r.stream}.{stream_field}{frame})"
+        return f"{src} LSB x {scale:.6g} -> {unit} ({stream}.{stream_field}{frame})"
     attrs = "".join(f", {v}" for v in r.attrs.values())
-    return f"{src} {code} -> float {unit} ({r.stream}.{stream_field}{attrs})"
+    return f"{src} {code} -> float {unit} ({stream}.{stream_field}{attrs})"
 
 
 def _nominal_hz(t_s: np.ndarray) -> float:

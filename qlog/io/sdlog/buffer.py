@@ -163,7 +163,7 @@ class RecordBuffer:
         Within a window, the chain is the orbit of q under the successor table,
         found by pointer doubling.
         """
-        out = []
+        out: list[np.ndarray] = []
         start = q
         while True:
             W = min(start + FOLLOW_BYTES, self.n) - start

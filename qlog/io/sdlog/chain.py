@@ -80,9 +80,9 @@ class ChainIndex:
         hit = inside & (self.pos(np.minimum(k, self.size - 1)) == x) if self.size else inside
         return hit, k
 
-    def pieces(self, i: int, j: int) -> list:
+    def pieces(self, i: int, j: int) -> list[Frames | np.ndarray]:
         """D records i..j-1: Frames for the periodic part, an offset array for the rest."""
-        out = []
+        out: list[Frames | np.ndarray] = []
         if i < min(j, self.P):
             out.append(Frames(self.start, self.frame, self.offs, self.types, i, min(j, self.P)))
         if j > max(i, self.P):
@@ -144,8 +144,8 @@ class Chain:
         per = next((k for k in range(1, T.size // 4 + 1) if np.array_equal(T[k:], T[:-k])), 0)
         if not per:
             return 0, cursor, 1, empty, empty, empty, empty, cursor
-        ty, sz = T[:per], np.array(sizes[:per], dtype=np.int64)
-        offs, frame = np.cumsum(sz) - sz, int(sz.sum())
+        ty, sz_per = T[:per], np.array(sizes[:per], dtype=np.int64)
+        offs, frame = np.cumsum(sz_per) - sz_per, int(sz_per.sum())
         nf = (rb.n - cursor) // frame
         first_bad = np.full(per, nf, dtype=np.int64)
         stamps = []

@@ -8,9 +8,10 @@ once and no raw copy of the file's values is kept.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import DTypeLike
 
 from qlog.io.sdlog.chain import Frames
-from qlog.io.sdlog.layout import Layout, RecordSpec
+from qlog.io.sdlog.layout import Layout, RecordSpec, field_dtype
 from qlog.io.sdlog.scan import ChunkResult
 
 
@@ -23,7 +24,7 @@ class Column:
     component the raw values at either limit (saturated samples).
     """
 
-    def __init__(self, dtype: np.dtype, shape: tuple[int, ...], scale: float | None = None,
+    def __init__(self, dtype: DTypeLike, shape: tuple[int, ...], scale: float | None = None,
                  limits: tuple[int, int] | None = None) -> None:
         self.dtype, self.shape, self.scale, self.limits = np.dtype(dtype), shape, scale, limits
         self.hits = np.zeros(shape, dtype=np.int64) if limits else None
@@ -85,9 +86,9 @@ class Decoded:
             if r.name not in self.kept:
                 continue
             dt = layout.dtypes[r.type_id]
-            cols = {}
+            cols: dict[str, Column] = {}
             for fm in r.mapping:
-                fdt = dt.fields[fm.record_field][0]
+                fdt = field_dtype(dt, fm.record_field)[0]
                 lim = np.iinfo(fdt.base) if fm.saturation and fdt.base.kind in "iu" else None
                 cols[fm.record_field] = Column(np.float64, fdt.shape, scales[fm.scale] if fm.scale else None,
                                                (int(lim.min), int(lim.max)) if lim else None)
@@ -140,8 +141,8 @@ class Decoded:
             sources[r.name] = {f: recs[f] for f in self._fields(r) if f != r.time_field}
             if r.time_field:
                 stamps[r.name] = sources[r.name][r.time_field] = recs[r.time_field].astype(np.int64)
-        for r in self._children():
-            order = np.searchsorted(sel[r.time_from], sel[r.name]) - 1
+        for r, parent in self._children():
+            order = np.searchsorted(sel[parent], sel[r.name]) - 1
             parent_of[r.name] = order
         return sources, {"stamps": stamps, "parent_of": parent_of}
 
@@ -153,7 +154,10 @@ class Decoded:
         first record), so the columns are interleaved with strided writes.
         """
         per = fr.offs.size
-        sources, stamps, parent_of, place = {}, {}, {}, {}
+        sources: dict[str, dict[str, np.ndarray]] = {}
+        stamps: dict[str, np.ndarray] = {}
+        parent_of: dict[str, np.ndarray] = {}
+        place: dict[str, _Placement] = {}
         for r in self.specs:
             place[r.name] = _Placement([j for j in range(per) if fr.types[j] == r.type_id], fr.i0, fr.i1, per)
             self.counts[r.name] += place[r.name].total
@@ -162,7 +166,7 @@ class Decoded:
             pl, dt = place[r.name], self.layout.dtypes[r.type_id]
             sources[r.name] = {}
             for f in self._fields(r):
-                fdt, off = dt.fields[f][:2]
+                fdt, off = field_dtype(dt, f)
                 views = [np.ndarray((f1 - f0,) + fdt.shape, dtype=fdt.base, buffer=buf,
                                     offset=fr.start + f0 * fr.frame + int(fr.offs[j]) + off,
                                     strides=(fr.frame,) + _inner_strides(fdt)) for j, (f0, f1) in pl.ranges.items()]
@@ -171,8 +175,8 @@ class Decoded:
                 sources[r.name][f] = pl.merge(views, fdt)
                 if f == r.time_field:
                     stamps[r.name] = sources[r.name][f]
-        for r in self._children():
-            pp, pcols = place[r.time_from], list(place[r.time_from].ranges)
+        for r, parent in self._children():
+            pp, pcols = place[parent], list(place[parent].ranges)
             orders = []
             for j, (f0, f1) in place[r.name].ranges.items():
                 # its parent: the last parent column before j, in this frame or in the one before
@@ -187,13 +191,13 @@ class Decoded:
     def _add(self, sources: dict, links: dict) -> None:
         """Append one piece's fields; give children their parents' stamps (or the carried one)."""
         stamps, parent_of = links["stamps"], links["parent_of"]
-        for r in self._children():
+        for r, parent in self._children():
             order, src = parent_of[r.name], sources[r.name]
-            par = stamps[r.time_from]
+            par = stamps[parent]
             t = par[np.maximum(order, 0)] if par.size else np.zeros(order.size, dtype=np.int64)
             missing = np.flatnonzero(order < 0)
             if missing.size:
-                carried = self.carried[r.time_from]
+                carried = self.carried[parent]
                 if carried is not None:
                     t = t.copy()
                     t[missing] = carried
@@ -217,10 +221,11 @@ class Decoded:
                 self.carried[p] = int(stamps[p][-1])
 
     def _fields(self, r: RecordSpec) -> set[str]:
-        return {fm.record_field for fm in r.mapping} | ({r.time_field} - {None})
+        return {fm.record_field for fm in r.mapping} | ({r.time_field} if r.time_field is not None else set())
 
-    def _children(self) -> list[RecordSpec]:
-        return [r for r in self.specs if r.time_from and r.stream]
+    def _children(self) -> list[tuple[RecordSpec, str]]:
+        """The mapped records that take their time from a parent record: (record, parent name)."""
+        return [(r, r.time_from) for r in self.specs if r.time_from and r.stream]
 
     def take(self, name: str, field: str) -> np.ndarray:
         """One column as an array, released from the decoder: stamps (int64) or scaled values (float64).

@@ -10,7 +10,7 @@ structured dtypes and the lookup tables the scanner runs on.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -164,8 +164,8 @@ def _compile(schema: RecordSchema, name: str, packing: str, byteorder: str) -> L
         size_lut[r.type_id] = dt.itemsize
         if r.time_field is not None:
             timed_lut[r.type_id] = True
-            fdt, off = dt.fields[r.time_field][:2]
-            time_fields[r.type_id] = (int(off), fdt)
+            fdt, off = field_dtype(dt, r.time_field)
+            time_fields[r.type_id] = (off, fdt)
     pad = int(np.flatnonzero(size_lut == 0)[0])
     return Layout(name, packing, byteorder, schema, dtypes, size_lut, timed_lut, time_fields, pad)
 
@@ -206,7 +206,8 @@ def parse_record_schema(data: Mapping[str, Any], source: str = "<dict>") -> Reco
     records = [_parse_record(i, r, type_field, fail) for i, r in enumerate(data["records"])]
     names = [r.name for r in records]
     ids = [r.type_id for r in records]
-    for what, values in (("name", names), ("type", ids)):
+    unique: tuple[tuple[str, Sequence[str | int]], ...] = (("name", names), ("type", ids))
+    for what, values in unique:
         dup = sorted({v for v in values if values.count(v) > 1})
         if dup:
             raise fail(f"record {what} {dup[0]!r} is declared twice")
@@ -247,6 +248,15 @@ def parse_record_schema(data: Mapping[str, Any], source: str = "<dict>") -> Reco
     return RecordSchema(tuple(records), tuple(layouts), _TIME_UNIT_NS[unit], checks, source)
 
 
+def field_dtype(dt: np.dtype, name: str) -> tuple[np.dtype, int]:
+    """(dtype, byte offset) of the field ``name`` of the structured dtype ``dt``."""
+    fields = dt.fields
+    if fields is None:
+        raise TypeError(f"{dt} is not a structured dtype")
+    fdt, off = fields[name][:2]
+    return fdt, int(off)
+
+
 def _parse_record(i: int, r: Any, type_field: str, fail) -> RecordSpec:
     where = f"records[{i}]"
     if not isinstance(r, Mapping) or "name" not in r or "type" not in r or not isinstance(r.get("fields"), list):
@@ -258,7 +268,7 @@ def _parse_record(i: int, r: Any, type_field: str, fail) -> RecordSpec:
         raise fail(f"{where}: type must be an integer 0..255, got {tid!r}")
     fields = []
     for f in r["fields"]:
-        code = _CODES.get(f.get("type")) if isinstance(f, Mapping) else None
+        code = _CODES.get(str(f.get("type"))) if isinstance(f, Mapping) else None
         count = f.get("count", 1) if isinstance(f, Mapping) else 0
         if code is None or "name" not in f or isinstance(count, bool) or not isinstance(count, int) or count < 1:
             raise fail(f"{where}: field {f!r} needs a name, a type in {', '.join(_CODES)} and a count >= 1")

@@ -14,8 +14,8 @@ from __future__ import annotations
 import hashlib
 import os
 from concurrent.futures import ThreadPoolExecutor
+from io import BufferedIOBase
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 
@@ -163,7 +163,7 @@ def _scan_head(head: bytes, lay: Layout, final: bool) -> tuple[ChunkResult, np.n
     return scan_chunk(buf, len(head), 0, lay, final, ScanState()), buf
 
 
-def scan_file(fh: BinaryIO, layout: Layout, scales: dict[str, float],
+def scan_file(fh: BufferedIOBase, layout: Layout, scales: dict[str, float],
               chunk_bytes: int | None = None) -> Decoded:
     """Scan and decode a whole file in chunks of ``chunk_bytes`` (default :data:`CHUNK_BYTES`).
 
@@ -172,7 +172,7 @@ def scan_file(fh: BinaryIO, layout: Layout, scales: dict[str, float],
     """
     chunk = max(int(chunk_bytes or CHUNK_BYTES), 4 * margin(layout))
     buf = np.empty(chunk + margin(layout) + padding(layout), dtype=np.uint8)
-    view = memoryview(buf)
+    view = buf.data  # a memoryview of the array's bytes
     sha = hashlib.sha256()
     state = ScanState()
     decoded = Decoded(layout, os.fstat(fh.fileno()).st_size, scales)
@@ -197,7 +197,7 @@ def scan_file(fh: BinaryIO, layout: Layout, scales: dict[str, float],
     return decoded
 
 
-def _read_into(fh: BinaryIO, view: memoryview) -> int:
+def _read_into(fh: BufferedIOBase, view: memoryview) -> int:
     got = 0
     while got < len(view):
         k = fh.readinto(view[got:])

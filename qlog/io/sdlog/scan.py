@@ -119,7 +119,9 @@ class _Scan:
                 st.t_first = rb.t_first = rb.stamp(q)
             cursor, skip = q, True  # by resync, which allows a jump after a loss
         ch = self.ch = Chain(rb, cursor)
-        i, E, cont, x = 0, None, None, None
+        i = 0
+        x: int | None = None
+        explicit: tuple[np.ndarray, tuple[str, int]] | None = None  # a chain E and its continuation
         if st.carried_accepted:  # by the previous chunk; it is accepted (and emitted) again here
             st.ref, st.carried_accepted, skip = st.ref_before_carried, False, True
         if ch.len0 == 0:
@@ -127,31 +129,8 @@ class _Scan:
                 return self._end(int(ch.fin[0]))
             x = int(ch.fin[0])
         while True:
-            if x is None and E is None:  # along D from index i
-                r_idx = int(ch.run_end(i))
-                r, w = int(ch.RE[r_idx]), int(ch.REw[r_idx])
-                status, fin = int(ch.status[w]), int(ch.fin[w])
-                limit = r if status != OVER else max(i, r - rb.look)
-                f = self._first_rejected_d(i, limit, skip)
-                skip = False
-                end = limit if f is None else f
-                if not rb.final:
-                    c = max(int(ch.idx.find(self.commit)), i)
-                    if c < end:
-                        self._accept(ch.idx.pieces(i, c), i, c)
-                        return self._pause(int(ch.idx.pos(c)))
-                self._accept(ch.idx.pieces(i, end), i, end)
-                if f is not None:
-                    x = int(ch.idx.pos(f))
-                elif status == OVER:
-                    E, cont = rb.follow(fin, ch.idx.contains)
-                    E = np.concatenate([ch.idx.slice(limit, r), E])
-                    continue
-                elif status == END:
-                    return self._end(fin)
-                else:
-                    x = fin
-            elif x is None:  # along an explicit chain E, then cont
+            if explicit is not None:  # along an explicit chain E, then cont (x is None)
+                E, cont = explicit
                 ext = np.zeros(0, dtype=np.int64)
                 if cont[0] == "D":
                     m = cont[1]
@@ -173,16 +152,40 @@ class _Scan:
                     return self._end(cont[1])
                 else:
                     x = cont[1]
-                E = None
+                explicit = None
                 continue
+            elif x is None:  # along D from index i
+                r_idx = int(ch.run_end(i))
+                r, w = int(ch.RE[r_idx]), int(ch.REw[r_idx])
+                status, fin = int(ch.status[w]), int(ch.fin[w])
+                limit = r if status != OVER else max(i, r - rb.look)
+                f = self._first_rejected_d(i, limit, skip)
+                skip = False
+                end = limit if f is None else f
+                if not rb.final:
+                    c = max(int(ch.idx.find(self.commit)), i)
+                    if c < end:
+                        self._accept(ch.idx.pieces(i, c), i, c)
+                        return self._pause(int(ch.idx.pos(c)))
+                self._accept(ch.idx.pieces(i, end), i, end)
+                if f is not None:
+                    x = int(ch.idx.pos(f))
+                elif status == OVER:
+                    E, cont = rb.follow(fin, ch.idx.contains)
+                    explicit = (np.concatenate([ch.idx.slice(limit, r), E]), cont)
+                    continue
+                elif status == END:
+                    return self._end(fin)
+                else:
+                    x = fin
             # the record at x is invalid or rejected: lose bytes up to the resync point
             if not rb.final and x >= self.commit:
                 return self._pause(x)
             why = rb.reason(x)
-            q = self._backtrack(x) if self.last is not None else None
-            if q is not None:
-                x, q, why = q
-            if q is None:
+            back = self._backtrack(x, self.last) if self.last is not None else None
+            if back is not None:
+                x, q, why = back
+            else:
                 q = rb.resync(x + 1, stop, st.ref)
             self.last = None
             if q is None:
@@ -197,9 +200,9 @@ class _Scan:
             st.run_pending, x, skip = True, None, True  # q passed resync's checks (a jump is allowed)
             hit, k = ch.idx.contains(np.array([q]))
             if hit[0]:
-                i, E = int(k[0]), None
+                i, explicit = int(k[0]), None
             else:
-                E, cont = rb.follow(q, ch.idx.contains)
+                explicit = rb.follow(q, ch.idx.contains)
 
     def _first_rejected_d(self, i: int, limit: int, skip_first: bool) -> int | None:
         """D index of the first rejected record in [i, limit), entering D at i after ``ref``.
@@ -217,15 +220,15 @@ class _Scan:
         b = int(np.searchsorted(ch.F, k0, side="right"))
         return int(ch.F[b]) if b < ch.F.size and ch.F[b] < limit else None
 
-    def _backtrack(self, x: int) -> tuple[int, int, str] | None:
+    def _backtrack(self, x: int, last: tuple[int, int | None]) -> tuple[int, int, str] | None:
         """A resync point before x, after the last accepted timed record B: (loss start, point, reason).
 
         A deletion can pull the next intact record inside B or inside the
         untimed records accepted after it (which nothing validates); those
-        records are then taken back.
+        records are then taken back. ``last`` is :attr:`last`: B's offset and the reference before it.
         """
         rb, st = self.rb, self.st
-        b, ref_b = self.last
+        b, ref_b = last
         b_end = b + int(rb.size_lut[rb.b[b]])
         q = rb.resync(b + 1, min(b_end, x), ref_b) if b + 1 < min(b_end, x) else None
         if q is not None:

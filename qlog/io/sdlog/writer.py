@@ -92,7 +92,7 @@ def write_sdlog(path: str | Path, imu: Imu, motors: Motors | None, gyro_scale: f
     np.ndarray((total + 1,), dtype=dt1, buffer=out, strides=(1,))[off1] = rec1
     if owner.size:
         np.ndarray((total + 1,), dtype=dt2, buffer=out, strides=(1,))[off2] = rec2
-    _write_atomic(Path(path), memoryview(out)[:total])
+    _write_atomic(Path(path), out.data[:total])
     return {"imu_records": n1, "rpm_records": int(owner.size), "bytes": int(total), "layout": lay.name,
             "saturated": saturated, "rpm_clipped": clipped, "motors_before_first_imu": dropped}
 
