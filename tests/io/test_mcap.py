@@ -15,6 +15,7 @@ from ros_fixtures import assert_matches, small_flight
 from qlog.errors import FormatError
 from qlog.io import ImportOptions, detect, load
 from qlog.io.ros import mcap as qmcap
+from qlog.io.ros import mcap_records
 from qlog.io.ros.msgs import base_typestore
 from qlog.io.ros.writers import write_mcap
 
@@ -124,7 +125,7 @@ def test_index_and_walk_locate_the_same_messages(tmp_path: Path) -> None:
     body = raw[s + 9 : e]
     (clen,) = struct.unpack_from("<I", body, 28)
     records = np.frombuffer(body[40 + clen :], np.uint8)
-    walked, others, broken = qmcap.walk_records(records)
+    walked, others, broken = mcap_records.walk_records(records)
     assert broken is None and walked[0].size > 100
     assert {op for op, _, _ in others} <= {3, 4}
     index, pos = [], e  # the message index records right after the chunk
@@ -134,7 +135,7 @@ def test_index_and_walk_locate_the_same_messages(tmp_path: Path) -> None:
         pairs = np.frombuffer(raw, "<u8", count=n // 8, offset=pos + 15).reshape(-1, 2).astype(np.int64)
         index.append((cid, pairs[:, 0], pairs[:, 1]))
         pos += 9 + length
-    indexed = qmcap._from_index(records, index, {cid: None for cid, _, _ in index})
+    indexed = mcap_records.from_index(records, index, {cid: None for cid, _, _ in index})
     assert indexed is not None
     for a, b in zip(walked, indexed):
         assert np.array_equal(a, b)

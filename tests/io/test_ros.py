@@ -10,7 +10,8 @@ from qlog import rotations as rot
 from qlog.errors import MissingDataError
 from qlog.flight import Flight, FlightMeta, Imu
 from qlog.io.ros.cdr import RawBatch, Strings, decode
-from qlog.io.ros.convert import CONVERTERS, derive_motion, field_paths, is_frd, is_ned, local_derivative
+from qlog.io.ros.convert import CONVERTERS, field_paths, is_frd, is_ned
+from qlog.io.ros.derive import derive_motion, local_derivative
 from qlog.io.ros.msgs import base_typestore
 from qlog.require import require_stream
 

@@ -17,7 +17,7 @@ from qlog import rotations as rot
 from qlog.cli import main
 from qlog.errors import MissingDataError
 from qlog.io import load
-from qlog.io.ros.convert import local_derivative
+from qlog.io.ros.derive import local_derivative
 from qlog.io.ros.writers import (
     odometry_message,
     pose_with_covariance_stamped,

@@ -32,19 +32,28 @@ from qlog.errors import FormatError, MissingDependencyError
 from qlog.flight import Flight
 from qlog.io import ImportOptions
 from qlog.io.report import ImportReport
-from qlog.io.ros.cdr import RawBatch, _gather_typed
+from qlog.io.ros.cdr import RawBatch
 from qlog.io.ros.importer import TopicLog, one_line
+from qlog.io.ros.mcap_records import (
+    MAGIC,
+    MAX_OPCODE,
+    OP_CHANNEL,
+    OP_CHUNK,
+    OP_DATA_END,
+    OP_FOOTER,
+    OP_HEADER,
+    OP_MESSAGE,
+    OP_MESSAGE_INDEX,
+    OP_SCHEMA,
+    decompress,
+    from_index,
+    resync,
+    walk_records,
+)
+from qlog.io.ros.mcap_summary import check_declared, summary_counts
 from qlog.io.ros.msgs import typestore_for
 
 NAME = "mcap"
-MAGIC = b"\x89MCAP0\r\n"
-_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL = 1, 2, 3, 4
-_OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 5, 6, 7
-_OP_CHUNK_INDEX, _OP_STATISTICS = 8, 11
-_OP_DATA_END = 0x0F
-_SUMMARY_OPS = frozenset({_OP_SCHEMA, _OP_CHANNEL, _OP_CHUNK_INDEX, 10, _OP_STATISTICS, 13, 14})
-"""Records allowed between the data end record and the footer (schema ... summary offset)."""
-_MAX_OPCODE = 0x0F
 _BATCH = 20_000
 
 
@@ -175,7 +184,7 @@ class _Reader:
         self.compression.add(rec.compression or "none")
         pend = self.pending = _Pending(start, end, rec)
         try:
-            data = _decompress(rec)
+            data = decompress(rec)
         except MissingDependencyError:
             raise
         except Exception as e:  # noqa: BLE001 - any decompressor failure is damage in this chunk
@@ -211,7 +220,7 @@ class _Reader:
             self.rep.notes.append(f"chunk at byte {pend.start}: {what}")
             return
         buf = np.frombuffer(pend.data, np.uint8)
-        msgs = _from_index(buf, pend.index, self.channels) if pend.index else None
+        msgs = from_index(buf, pend.index, self.channels) if pend.index else None
         if msgs is None:
             msgs, others, broken = walk_records(buf)
             for op, off, length in others:
@@ -234,14 +243,14 @@ class _Reader:
         from mcap.data_stream import ReadDataStream
         from mcap.records import Channel, Schema
 
-        if op not in (_OP_SCHEMA, _OP_CHANNEL):
+        if op not in (OP_SCHEMA, OP_CHANNEL):
             return
         try:
-            rec = (Schema if op == _OP_SCHEMA else Channel).read(ReadDataStream(BytesIO(body)))
+            rec = (Schema if op == OP_SCHEMA else Channel).read(ReadDataStream(BytesIO(body)))
         except Exception:  # noqa: BLE001 - a garbled schema/channel record is skipped and counted
             self.rep.skip("unreadable schema or channel record")
             return
-        self.schema(rec) if op == _OP_SCHEMA else self.channel(rec)
+        self.schema(rec) if op == OP_SCHEMA else self.channel(rec)
 
     def _lose_chunk(self, pend: _Pending, why: str) -> None:
         rec = pend.rec
@@ -262,126 +271,6 @@ class _Pending:
     index_end: int = 0
 
 
-def _from_index(buf: np.ndarray, index: list[tuple[int, np.ndarray, np.ndarray]],
-                channels: dict[int, Any]) -> tuple[np.ndarray, ...] | None:
-    """Message positions from a chunk's message index, checked against the records; None if they disagree.
-
-    Within a channel, messages keep their order in the chunk (index entries are sorted by offset).
-    """
-    if any(cid not in channels for cid, _, _ in index):
-        return None
-    chan = np.concatenate([np.full(o.size, cid, np.int64) for cid, _, o in index])
-    times = np.concatenate([t for _, t, _ in index])
-    offs = np.concatenate([o for _, _, o in index])
-    order = np.argsort(offs, kind="stable")
-    chan, times, offs = chan[order], times[order], offs[order]
-    n = buf.size
-    if offs.size and (offs.min() < 0 or offs.max() + 31 > n):
-        return None
-    safe = np.clip(offs, 0, max(n - 31, 0))
-    length = _gather_typed(buf, safe + 1, "<u8", 1)[:, 0].astype(np.int64)
-    ok = ((buf[safe] == _OP_MESSAGE) & (length >= 22) & (safe + 9 + length <= n)
-          & (_gather_typed(buf, safe + 9, "<u2", 1)[:, 0] == chan)
-          & (_gather_typed(buf, safe + 15, "<u8", 1)[:, 0].astype(np.int64) == times))
-    if not ok.all():
-        return None
-    return chan, times, offs + 31, length - 22
-
-
-MAX_CHUNK_BYTES = 1 << 32
-"""A chunk claiming to decompress to more than this is damage, not data."""
-
-
-def _decompress(rec: Any) -> bytes:
-    if rec.uncompressed_size > MAX_CHUNK_BYTES:
-        raise ValueError(f"implausible uncompressed size {rec.uncompressed_size}")
-    if rec.compression in ("", "none"):
-        return rec.data
-    if rec.compression == "zstd":
-        try:
-            import zstandard
-        except ImportError as e:
-            raise MissingDependencyError("zstd-compressed MCAP chunks need the 'zstandard' package") from e
-        return zstandard.ZstdDecompressor().decompress(rec.data, max_output_size=rec.uncompressed_size)
-    if rec.compression == "lz4":
-        try:
-            import lz4.frame
-        except ImportError as e:
-            raise MissingDependencyError("lz4-compressed MCAP chunks need the 'lz4' package") from e
-        return lz4.frame.decompress(rec.data)
-    raise ValueError(f"unknown compression {rec.compression!r}")
-
-
-def walk_records(buf: np.ndarray) -> tuple[tuple[np.ndarray, ...], list[tuple[int, int, int]], int | None]:
-    """Locate the records of an uncompressed chunk.
-
-    Returns
-    -------
-    messages : (channel_id, log_time_ns, data_start, data_size) int64 arrays
-    others : (opcode, body_offset, body_length) of non-message records
-    broken : offset where the record framing stops making sense, or None
-    """
-    n = buf.size
-    pos = 0
-    parts: list[tuple[np.ndarray, np.ndarray]] = []
-    others: list[tuple[int, int, int]] = []
-    broken = None
-    while pos < n:
-        if pos + 9 > n:
-            broken = pos
-            break
-        op = int(buf[pos])
-        (length,) = struct.unpack_from("<Q", buf.data, pos + 1)
-        if op == 0 or op > _MAX_OPCODE or pos + 9 + length > n:
-            broken = pos
-            break
-        if op == _OP_MESSAGE and length >= 22:
-            stride = 9 + length
-            run = _run_length(buf, pos, stride, length)
-            parts.append((pos + stride * np.arange(run, dtype=np.int64), np.full(run, length, np.int64)))
-            pos += stride * run
-        else:
-            others.append((op, pos + 9, int(length)))
-            pos += 9 + length
-    if parts:
-        starts = np.concatenate([p[0] for p in parts]) if len(parts) > 1 else parts[0][0]
-        lengths = np.concatenate([p[1] for p in parts]) if len(parts) > 1 else parts[0][1]
-        chan = _gather_typed(buf, starts + 9, "<u2", 1)[:, 0].astype(np.int64)
-        log_time = _gather_typed(buf, starts + 15, "<u8", 1)[:, 0].astype(np.int64)
-        msgs = (chan, log_time, starts + 31, lengths - 22)
-    else:
-        e = np.zeros(0, np.int64)
-        msgs = (e, e, e, e)
-    return msgs, others, broken
-
-
-def _run_length(buf: np.ndarray, pos: int, stride: int, length: int) -> int:
-    """How many consecutive message records of this length start at pos (at least 1).
-
-    Probes a few records one by one (runs are short when channels interleave), then gallops with
-    vectorised checks (one channel per chunk gives one run per chunk).
-    """
-    avail = (buf.size - pos) // stride
-    run = 1
-    while run < min(avail, 8):
-        at = pos + stride * run
-        if buf[at] != _OP_MESSAGE or struct.unpack_from("<Q", buf.data, at + 1)[0] != length:
-            return run
-        run += 1
-    k = 16
-    while run < avail:
-        k = min(k, avail - run)
-        ats = pos + stride * (run + np.arange(k, dtype=np.int64))
-        ok = (buf[ats] == _OP_MESSAGE) & (_gather_typed(buf, ats + 1, "<u8", 1)[:, 0] == length)
-        if ok.all():
-            run += k
-            k *= 4
-        else:
-            run += int(np.argmin(ok))
-            break
-    return run
-
-
 def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humble",
               found: dict[str, int] | None = None) -> str:
     """Read one MCAP file's data section into ``log``; returns a layout description.
@@ -398,7 +287,7 @@ def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humbl
 
     p = Path(path)
     r = _Reader(p, log, rep, distro)
-    r.counts = _summary_counts(p)
+    r.counts = summary_counts(p)
     size = p.stat().st_size
     data_end: tuple[int, int] | None = None       # (position, data section CRC) of the data end record
     lost0 = len(rep.lost_bytes)
@@ -415,47 +304,47 @@ def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humbl
                 op = mm[pos]
                 (length,) = struct.unpack_from("<Q", mm, pos + 1)
                 end = pos + 9 + length
-                if op == 0 or op > _MAX_OPCODE:
-                    nxt = _resync(mm, pos + 1, size)
+                if op == 0 or op > MAX_OPCODE:
+                    nxt = resync(mm, pos + 1, size)
                     rep.lose(pos, nxt, f"invalid record opcode 0x{op:02x}; skipped to the next valid chunk")
                     pos = nxt
                     continue
                 if end > size:
-                    if op == _OP_CHUNK and pos + 37 <= size:
+                    if op == OP_CHUNK and pos + 37 <= size:
                         t0, t1 = struct.unpack_from("<QQ", mm, pos + 9)
                         rep.notes.append(f"the last chunk (messages {t0}..{t1} ns) is cut off; its messages "
                                          f"are lost")
                     rep.truncated_tail_bytes = size - pos
                     break
-                if op == _OP_FOOTER:                     # no data end record: the summary checks start here
+                if op == OP_FOOTER:                     # no data end record: the summary checks start here
                     data_end = (pos, 0)
                     break
-                if op not in (_OP_CHUNK, _OP_MESSAGE_INDEX):
+                if op not in (OP_CHUNK, OP_MESSAGE_INDEX):
                     r.settle()
-                body = mm[pos + 9:end] if op in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_HEADER,
-                                                  _OP_MESSAGE_INDEX) else b""
+                body = mm[pos + 9:end] if op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_HEADER,
+                                                  OP_MESSAGE_INDEX) else b""
                 try:
                     stream = ReadDataStream(BytesIO(body))
-                    if op == _OP_CHUNK:
+                    if op == OP_CHUNK:
                         r.settle()
                         rec = Chunk.read(stream)
                         if len(rec.data) != length - 40 - len(rec.compression.encode()):
                             raise ValueError("chunk data length disagrees with the record length")
                         r.chunk(rec, pos, end)
-                    elif op == _OP_MESSAGE:
+                    elif op == OP_MESSAGE:
                         r.loose_message(Message.read(stream, length))
-                    elif op == _OP_SCHEMA:
+                    elif op == OP_SCHEMA:
                         r.schema(Schema.read(stream))
-                    elif op == _OP_CHANNEL:
+                    elif op == OP_CHANNEL:
                         r.channel(Channel.read(stream))
-                    elif op == _OP_HEADER:
+                    elif op == OP_HEADER:
                         r.profile = Header.read(stream).profile
-                    elif op == _OP_MESSAGE_INDEX:
+                    elif op == OP_MESSAGE_INDEX:
                         r.message_index(body, end)
                 except (ValueError, UnicodeDecodeError, struct.error, EOFError, OverflowError, MemoryError,
                         IndexError, KeyError) as e:
                     rep.lose(pos, end, f"record with opcode 0x{op:02x} unreadable ({one_line(e)})")
-                    if op == _OP_CHUNK:
+                    if op == OP_CHUNK:
                         rep.skip("damaged chunk")
                         r.pending = _Pending(pos, end, None)
                 except Exception as e:
@@ -463,7 +352,7 @@ def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humbl
                         rep.lose(pos, end, f"record with opcode 0x{op:02x} unreadable ({type(e).__name__})")
                     else:
                         raise
-                if op == _OP_DATA_END:
+                if op == OP_DATA_END:
                     data_end = (pos, struct.unpack_from("<I", mm, pos + 9)[0] if length >= 4 else 0)
                     pos = end
                     break
@@ -471,7 +360,8 @@ def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humbl
             r.settle()
             r.flush()
             if data_end is not None:
-                _check_declared(mm, pos, data_end, r, len(rep.lost_bytes) > lost0)
+                check_declared(mm, pos, data_end, rep, len(rep.lost_bytes) > lost0, found=r.found,
+                               chunks=r.chunks, chunk_at=r.chunk_at)
         finally:
             if mm is not None:
                 mm.close()
@@ -488,121 +378,3 @@ def read_into(path: Path, log: TopicLog, rep: ImportReport, distro: str = "humbl
         rep.miss(size, None, "the data end record, summary, footer and closing magic of the MCAP file")
     comp = "/".join(sorted(r.compression)) or "none"
     return f"mcap profile {r.profile or '?'}, {r.chunks} chunk(s) ({comp}), {len(r.channels)} channel(s)"
-
-
-def _check_declared(mm: Any, pos: int, data_end: tuple[int, int], r: _Reader, damaged: bool) -> None:
-    """Check the file's end (summary, footer, magic) and what it declares against what was read.
-
-    ``pos`` is where the summary starts (just after the data end record, or the footer when there is
-    none); ``damaged``: bytes of the data section were already reported lost, so missing messages are
-    explained and only noted.
-    """
-    from mcap.data_stream import ReadDataStream
-    from mcap.records import ChunkIndex, Footer, Statistics
-
-    rep, size = r.rep, len(mm)
-    end_at, data_crc = data_end
-    summary_at = pos
-    if data_crc and not damaged and zlib.crc32(mm[:end_at]) != data_crc:
-        rep.lose(8, end_at, "data section CRC mismatch (the data end record's CRC)")
-        damaged = True
-    stats, indexes, footer, footer_at = None, [], None, size
-    while pos < size:
-        op = mm[pos]
-        if pos + 9 > size or (op in _SUMMARY_OPS or op == _OP_FOOTER) and \
-                pos + 9 + struct.unpack_from("<Q", mm, pos + 1)[0] > size:
-            rep.truncated_tail_bytes = size - pos
-            rep.miss(size, None, "the rest of the summary, the footer and the closing magic")
-            return
-        if op != _OP_FOOTER and op not in _SUMMARY_OPS:
-            rep.lose(pos, size, f"record with opcode 0x{op:02x} after the data section; expected summary "
-                                f"records and the footer")
-            return
-        end = pos + 9 + struct.unpack_from("<Q", mm, pos + 1)[0]
-        try:
-            stream = ReadDataStream(BytesIO(mm[pos + 9:end]))
-            if op == _OP_STATISTICS:
-                stats = Statistics.read(stream)
-            elif op == _OP_CHUNK_INDEX:
-                indexes.append(ChunkIndex.read(stream))
-            elif op == _OP_FOOTER:
-                footer, footer_at = Footer.read(stream), pos
-        except Exception as e:  # noqa: BLE001 - mcap's own errors, struct/unicode errors on garbled bytes
-            rep.lose(pos, end, f"summary record with opcode 0x{op:02x} unreadable ({type(e).__name__})")
-        pos = end
-        if op == _OP_FOOTER:
-            break
-    if footer is None:
-        rep.miss(size, None, "the footer and the closing magic")
-        return
-    tail = bytes(mm[pos:size])
-    if tail != MAGIC:
-        if MAGIC.startswith(tail):
-            rep.truncated_tail_bytes = len(tail)
-            rep.miss(size, pos + len(MAGIC), "the closing magic")
-        else:
-            rep.lose(pos, size, "the closing magic expected after the footer")
-    if footer.summary_start not in (0, summary_at):
-        rep.lose(footer_at, pos, f"footer: summary_start {footer.summary_start}, the summary starts at byte "
-                                 f"{summary_at}")
-    elif footer.summary_start and footer.summary_crc and \
-            zlib.crc32(mm[summary_at:footer_at + 9 + 16]) != footer.summary_crc:
-        rep.lose(summary_at, pos, "summary CRC mismatch")
-    found = {c: n for c, n in r.found.items() if n}
-    problems = []
-    if stats is not None:
-        declared = {c: n for c, n in stats.channel_message_counts.items() if n}
-        if stats.message_count != sum(found.values()) or declared != found:
-            problems.append(f"the statistics declare {stats.message_count} message(s) "
-                            f"{_per_channel(declared)}; the data section holds {sum(found.values())} "
-                            f"{_per_channel(found)}")
-        if stats.chunk_count != r.chunks:
-            problems.append(f"the statistics declare {stats.chunk_count} chunk(s); the data section holds "
-                            f"{r.chunks}")
-    at = {ci.chunk_start_offset: ci.chunk_start_offset + ci.chunk_length for ci in indexes}
-    if indexes and at != r.chunk_at:
-        gone = sorted(set(at) - set(r.chunk_at))
-        problems.append(f"the chunk indexes list {len(at)} chunk(s), {len(r.chunk_at)} found"
-                        + (f"; none at byte(s) {', '.join(map(str, gone[:5]))}" if gone else ""))
-    for what in problems:
-        if damaged:
-            rep.notes.append(f"{what} (explained by the damage reported)")
-        else:
-            rep.lose(8, end_at, what)
-
-
-def _per_channel(counts: dict[int, int]) -> str:
-    return "(" + ", ".join(f"channel {c}: {n}" for c, n in sorted(counts.items())[:8]) + ")"
-
-
-def _summary_counts(path: Path) -> dict[int, int]:
-    """Messages per channel from the summary's statistics record, if the file has an intact summary.
-
-    Only a preallocation hint: every message is still read from the data section.
-    """
-    from mcap.reader import make_reader
-
-    try:
-        with open(path, "rb") as f:
-            summary = make_reader(f).get_summary()
-        return dict(summary.statistics.channel_message_counts) if summary and summary.statistics else {}
-    except Exception:  # noqa: BLE001 - a missing or damaged summary just means no hint
-        return {}
-
-
-def _resync(mm: Any, start: int, size: int) -> int:
-    """Offset of the next plausible chunk record at or after ``start`` (``size`` if none)."""
-    pos = start
-    while True:
-        pos = mm.find(b"\x06", pos, size)
-        if pos < 0 or pos + 41 > size:
-            return size
-        (length,) = struct.unpack_from("<Q", mm, pos + 1)
-        if pos + 9 + length <= size and length >= 40:
-            (clen,) = struct.unpack_from("<I", mm, pos + 37)
-            if clen <= 8 and pos + 41 + clen + 8 <= size:
-                comp = bytes(mm[pos + 41:pos + 41 + clen])
-                (dlen,) = struct.unpack_from("<Q", mm, pos + 41 + clen)
-                if comp in (b"", b"zstd", b"lz4") and dlen == length - 40 - clen:
-                    return pos
-        pos += 1
