@@ -20,15 +20,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from rosbags.interfaces import Nodetype
 from rosbags.serde import SerdeError
 from rosbags.typesys.base import normalize_fieldname
 
 from qlog.errors import QlogError
-
-_DTYPE = {"bool": "?", "byte": "u1", "char": "u1", "int8": "i1", "uint8": "u1", "int16": "i2",
-          "uint16": "u2", "int32": "i4", "uint32": "u4", "int64": "i8", "uint64": "u8",
-          "float32": "f4", "float64": "f8"}
+from qlog.io.ros.cdr_plan import Op, compile_plan, outputs
 
 
 @dataclass(frozen=True)
@@ -100,107 +96,6 @@ class Decoded:
 
 class _Unsupported(Exception):
     """The plan meets a construct it cannot vectorise."""
-
-
-# ----------------------------------------------------------------------------------------------
-# plans
-
-@dataclass(frozen=True)
-class _Op:
-    kind: str                         # "prim" | "str" | "seq" | "seqstruct" | "stop"
-    paths: tuple[str | None, ...]     # prim: one output path (or None = skip) per value read
-    slot: int | None = None           # element index inside an array of structs
-    dtype: str = ""
-    count: int = 1                    # prim: values per path (fixed-size array)
-    sub: tuple[_Op, ...] = ()
-
-
-def _walk(typestore: Any, msgtype: str, prefix: str, want: frozenset[str], slot: int | None,
-          ops: list[_Op]) -> None:
-    for name, desc in typestore.fielddefs[msgtype][1]:
-        path = prefix + name
-        out = path if path in want else None
-        node, arg = desc
-        if node == Nodetype.BASE:
-            if arg[0] == "string":
-                ops.append(_Op("str", (out,), slot))
-            elif arg[0] in _DTYPE:
-                _add_prim(ops, _Op("prim", (out,), slot, _DTYPE[arg[0]]))
-            else:
-                ops.append(_Op("stop", (path,)))
-        elif node == Nodetype.NAME:
-            _walk(typestore, arg, path + ".", want, slot, ops)
-        elif node == Nodetype.ARRAY:
-            (snode, sarg), n = arg
-            if snode == Nodetype.BASE and sarg[0] in _DTYPE:
-                ops.append(_Op("prim", (out,), slot, _DTYPE[sarg[0]], n))
-            elif snode == Nodetype.BASE and sarg[0] == "string":
-                ops.extend(_Op("str", (None,), slot) for _ in range(n))
-            elif snode == Nodetype.NAME and slot is None:
-                for k in range(n):
-                    _walk(typestore, sarg, path + ".", want, k, ops)
-            else:
-                ops.append(_Op("stop", (path,)))
-        else:
-            snode, sarg = arg[0]
-            if snode == Nodetype.BASE and sarg[0] in _DTYPE:
-                ops.append(_Op("seq", (out,), slot, _DTYPE[sarg[0]]))
-            elif snode == Nodetype.NAME and slot is None:
-                sub: list[_Op] = []
-                _walk(typestore, sarg, path + ".", want, 0, sub)
-                ops.append(_Op("seqstruct", (path,), None, sub=tuple(sub)))
-            else:
-                ops.append(_Op("stop", (path,)))
-
-
-def _add_prim(ops: list[_Op], op: _Op) -> None:
-    """Merge runs of scalars of one dtype into a single read (x, y, z of a Vector3)."""
-    last = ops[-1] if ops else None
-    if last is not None and last.kind == "prim" and last.count == 1 and last.dtype == op.dtype \
-            and last.slot == op.slot:
-        ops[-1] = _Op("prim", last.paths + op.paths, op.slot, op.dtype)
-    else:
-        ops.append(op)
-
-
-def _outputs(ops: Iterable[_Op]) -> tuple[set[str], bool]:
-    """Paths the ops produce before any stop, and whether a stop was met."""
-    out: set[str] = set()
-    for op in ops:
-        if op.kind == "stop":
-            return out, True
-        if op.kind == "seqstruct":
-            sub, stopped = _outputs(op.sub)
-            out |= sub
-            if stopped:
-                return out, True
-        else:
-            out |= {p for p in op.paths if p is not None}
-    return out, False
-
-
-_PLANS: dict[tuple[Any, str, frozenset[str]], tuple[_Op, ...] | None] = {}
-"""Compiled plans, keyed by the typestore object itself (held, so its id is never reused)."""
-
-
-def compile_plan(typestore: Any, msgtype: str, paths: Iterable[str]) -> tuple[_Op, ...] | None:
-    """The vectorised plan for ``paths`` of ``msgtype``.
-
-    None if a requested path lies beyond a construct the plan cannot walk.
-    """
-    want = frozenset(paths)
-    key = (typestore, msgtype, want)
-    if key not in _PLANS:
-        if len(_PLANS) > 512:
-            _PLANS.clear()
-        ops: list[_Op] = []
-        try:
-            _walk(typestore, msgtype, "", want, None, ops)
-        except (KeyError, RecursionError):           # a definition that refers to an undefined type
-            _PLANS[key] = None
-        else:
-            _PLANS[key] = tuple(ops) if want <= _outputs(ops)[0] else None
-    return _PLANS[key]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -313,7 +208,7 @@ def _strings(cur: _Cursor, n_content: np.ndarray) -> Strings:
     return Strings(tuple(values) or ("",), index)
 
 
-def _run(cur: _Cursor, ops: Sequence[_Op], cols: dict[str, Any]) -> bool:
+def _run(cur: _Cursor, ops: Sequence[Op], cols: dict[str, Any]) -> bool:
     """Execute ops, collecting outputs into cols. False if it met a construct it cannot walk."""
     for op in ops:
         if op.kind == "stop":
@@ -361,10 +256,10 @@ def _run(cur: _Cursor, ops: Sequence[_Op], cols: dict[str, Any]) -> bool:
             if n > 4096:
                 raise _Unsupported(op.paths[0])
             for k in range(n):
-                if not _run(cur, [_Op(o.kind, o.paths, k, o.dtype, o.count, o.sub) for o in op.sub], cols):
+                if not _run(cur, [Op(o.kind, o.paths, k, o.dtype, o.count, o.sub) for o in op.sub], cols):
                     return False
             if n == 0:
-                for p in _outputs(op.sub)[0]:
+                for p in outputs(op.sub)[0]:
                     cols.setdefault(p, {})
     return True
 
@@ -394,7 +289,7 @@ def _normal(a: Any) -> np.ndarray:
     return a.astype(np.float64)
 
 
-def _fast(batch: RawBatch, idx: np.ndarray, ops: Sequence[_Op],
+def _fast(batch: RawBatch, idx: np.ndarray, ops: Sequence[Op],
           cdr: bool) -> tuple[dict[str, Column], np.ndarray]:
     cur = _Cursor(batch.data, batch.start[idx], batch.size[idx], cdr)
     cols: dict[str, Any] = {}
