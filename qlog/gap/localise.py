@@ -93,7 +93,7 @@ def localise(model: GapModel, errors: dict[str, np.ndarray], mask: np.ndarray, t
         mov = np.sqrt(np.column_stack([np.convolve(r[:, j] ** 2, kern, mode="same") for j in range(3)]))
         ref = floor if floor is not None else rms
         excess_ax = mov > factor * np.maximum(ref, 1e-12)
-        segs = []
+        segs: list[dict[str, Any]] = []
         for a, b in _segments(t, excess_ax.any(axis=1), mask):
             seg_rms = np.sqrt(np.mean(r[a:b] ** 2, axis=0))
             segs.append({"t_start_s": float(t[a]), "t_end_s": float(t[b - 1]),
@@ -114,7 +114,7 @@ def localise(model: GapModel, errors: dict[str, np.ndarray], mask: np.ndarray, t
             conditions[name] = {"quartile_edges": [float(x) for x in edges],
                                 "rms_per_quartile": [float(np.sqrt(np.mean(mm[b == i] ** 2))) if np.any(b == i) else None
                                                      for i in range(4)]}
-        corr = []
+        corr: list[dict[str, Any]] = []
         for name, q in cond.items():
             cols = [q] if q.ndim == 1 else [q[:, j] for j in range(q.shape[1])]
             for j, col in enumerate(cols):

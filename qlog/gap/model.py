@@ -238,15 +238,11 @@ class GapModel:
         lt, ld = _lattice(tau_s), _lattice(delay_s)
         if len(lt) == 1 and len(ld) == 1:
             return self._rotor_node(lt[0][0], ld[0][0])
-        out = None
+        out: dict[str, np.ndarray] = {}
         for t_node, wt in lt:
             for d_node, wd in ld:
-                node = self._rotor_node(t_node, d_node)
-                if out is None:
-                    out = {k: wt * wd * v for k, v in node.items()}
-                else:
-                    for k, v in node.items():
-                        out[k] = out[k] + wt * wd * v
+                for k, v in self._rotor_node(t_node, d_node).items():
+                    out[k] = out[k] + wt * wd * v if k in out else wt * wd * v
         return out
 
     def _rotor_node(self, tau_s: float, delay_s: float) -> dict[str, np.ndarray]:
