@@ -81,20 +81,22 @@ def uniform_grid(t_start_s: float, t_end_s: float, fs_hz: float) -> np.ndarray:
 
 
 def resample(t_s: np.ndarray, values: np.ndarray, t_new: np.ndarray, method: str = "linear",
-             fill: float = np.nan) -> np.ndarray:
-    """Values of a time series at new stamps.
+             fill: float = np.nan, outside: str = "fill") -> np.ndarray:
+    """Values of a time series at new stamps: the one resampler of qlog.
 
     Parameters
     ----------
     t_s : (N,) float, s, strictly increasing
-    values : (N,) or (N, k)
+    values : (N, ...) time-major
     t_new : (M,) float, s
     method : ``"linear"`` or ``"cubic"`` (not-a-knot cubic spline; for band-limited signals)
-    fill : value outside ``[t_s[0], t_s[-1]]``
+    fill : value outside ``[t_s[0], t_s[-1]]`` when ``outside="fill"``
+    outside : what a stamp outside the span gets: ``"fill"`` (``fill``, NaN by default) or ``"hold"``
+        (the first / last value; a single sample is held everywhere)
 
     Returns
     -------
-    (M,) or (M, k) float
+    (M, ...) float
     """
     t = np.asarray(t_s, dtype=float)
     v = np.asarray(values, dtype=float)
@@ -103,14 +105,21 @@ def resample(t_s: np.ndarray, values: np.ndarray, t_new: np.ndarray, method: str
         raise ValueError(f"values have {v.shape[0]} rows for {t.size} stamps (need at least one)")
     if method not in ("linear", "cubic"):
         raise ValueError(f"method must be 'linear' or 'cubic', got {method!r}")
+    if outside not in ("fill", "hold"):
+        raise ValueError(f"outside must be 'fill' or 'hold', got {outside!r}")
     flat = v.reshape(t.size, -1)
+    if outside == "hold":
+        tn = np.clip(tn, t[0], t[-1])
     if method == "cubic" and t.size >= 4:
-        out = CubicSpline(t, flat, axis=0, extrapolate=False)(tn)
+        out = np.asarray(CubicSpline(t, flat, axis=0, extrapolate=False)(tn))
+    elif t.size == 1:
+        out = np.repeat(flat, tn.size, axis=0)
     else:
-        out = np.empty((tn.size, flat.shape[1]))
-        for j in range(flat.shape[1]):
-            out[:, j] = np.interp(tn, t, flat[:, j])
-    out[(tn < t[0]) | (tn > t[-1])] = fill
+        i = np.clip(np.searchsorted(t, tn, side="right") - 1, 0, t.size - 2)
+        s = np.clip((tn - t[i]) / (t[i + 1] - t[i]), 0.0, 1.0)[:, None]
+        out = flat[i] * (1.0 - s) + flat[i + 1] * s
+    if outside == "fill":
+        out[(tn < t[0]) | (tn > t[-1])] = fill
     return out.reshape((tn.size,) + v.shape[1:])
 
 
@@ -132,12 +141,12 @@ def resample_stream(stream: Stream, t_new: np.ndarray) -> Stream:
     return type(stream)(tn, attrs=stream.attrs, **kw)
 
 
-def map_time(t_s: np.ndarray, offset_s: float, drift: float = 0.0) -> np.ndarray:
+def map_time(t_s: np.ndarray | float, offset_s: float, drift: float = 0.0) -> np.ndarray:
     """Stamps on the target clock: ``(1 + drift) * t_s + offset_s``. (N,) s -> (N,) s."""
     return (1.0 + drift) * np.asarray(t_s, dtype=float) + offset_s
 
 
-def unmap_time(t_s: np.ndarray, offset_s: float, drift: float = 0.0) -> np.ndarray:
+def unmap_time(t_s: np.ndarray | float, offset_s: float, drift: float = 0.0) -> np.ndarray:
     """Inverse of :func:`map_time`: target-clock stamps back onto the source clock."""
     return (np.asarray(t_s, dtype=float) - offset_s) / (1.0 + drift)
 

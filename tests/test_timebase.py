@@ -91,3 +91,11 @@ def test_shift_stream_and_flight():
     assert shift_stream(imu, -1.0).t_s[0] == -1.0
     with pytest.raises(ValueError):
         shift_stream(imu, 0.0, -1.0)
+
+
+# moved from tests/signal/test_smoothing.py: one resample, the end value held outside the span
+def test_resample_hold_linear_and_clamped():
+    t = np.array([0.0, 1.0, 2.0])
+    x = np.array([[0.0, 1.0], [2.0, 3.0], [4.0, 5.0]])
+    out = resample(t, x, np.array([-1.0, 0.5, 1.5, 3.0]), outside="hold")
+    assert np.allclose(out, [[0, 1], [1, 2], [3, 4], [4, 5]])

@@ -8,11 +8,10 @@ first passed through the vehicle's first-order lag with :func:`lag_rotor_rpm`.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from qlog import rotations as rot
+from qlog.measure.rotors import lag_rotor_rpm
 from qlog.units import GRAVITY_W_M_S2
 from qlog.vehicle import Vehicle
 
@@ -111,43 +110,3 @@ def nominal_ang_accel_b(vehicle: Vehicle, rate_b_rad_s: np.ndarray, rpm: np.ndar
     _, tau = thrust_torque(vehicle, rpm)
     m = tau - np.cross(w, w @ inertia.T)
     return np.linalg.solve(inertia, m.T).T
-
-
-def lag_rotor_rpm(t_s: np.ndarray, rpm_cmd: np.ndarray, time_constant_s: float) -> np.ndarray:
-    """Rotor speeds from commands through a first-order lag (the vehicle file's time_constant).
-
-    Each command is held until the next stamp (zero-order hold, as ESCs receive them) and the
-    rotor follows it exactly: r(t_k+1) = c_k + (r(t_k) - c_k) exp(-(t_k+1 - t_k) / tau).
-    The rotor starts at the first command.
-
-    Parameters
-    ----------
-    t_s : (N,) s, increasing
-    rpm_cmd : (N, n) commanded RPM
-    time_constant_s : tau >= 0 s (0 returns the commands)
-
-    Returns
-    -------
-    (N, n) rotor speeds, RPM, at the stamps (just before the command issued there takes effect)
-    """
-    c = np.asarray(rpm_cmd, dtype=float)
-    if time_constant_s < 0 or not math.isfinite(time_constant_s):
-        raise ValueError(f"time_constant_s must be a finite value >= 0, got {time_constant_s}")
-    if time_constant_s == 0.0 or len(c) < 2:
-        return c.copy()
-    from scipy.signal import lfilter
-
-    dt = np.diff(np.asarray(t_s, dtype=float))
-    k = np.exp(-dt / time_constant_s)
-    if np.ptp(dt) <= 1e-6 * float(np.median(dt)):
-        a = float(k[0])
-        # r[m+1] = a r[m] + (1 - a) c[m]
-        out = np.empty_like(c)
-        out[0] = c[0]
-        out[1:], _ = lfilter([1.0 - a], [1.0, -a], c[:-1], axis=0, zi=(a * c[0])[None, :])
-        return out
-    out = np.empty_like(c)
-    out[0] = c[0]
-    for m in range(len(dt)):
-        out[m + 1] = c[m] + (out[m] - c[m]) * k[m]
-    return out

@@ -1,7 +1,7 @@
 """The measured signals a disturbance target is built from (helpers of :mod:`qlog.dynamics.targets`).
 
 stream lookup        the first stream of a kind holding a field; MissingDataError naming what is there
-resampling           anti-aliased resampling onto a grid, causal zero-order hold, low-pass, notch
+signal helpers       adapters of qlog.measure: low-pass, anti-aliased grid, zero-order hold, notch
 in-air selection     take-off..landing segments trimmed at both ends, ground-supported samples dropped
 collective thrust    mass-normalised thrust u from the rotors, thrust_n or a calibrated thrust_norm
 """
@@ -13,13 +13,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.signal import butter, sosfilt, sosfiltfilt
 
+from qlog import measure
 from qlog import rotations as rot
-from qlog.dynamics.nominal import lag_rotor_rpm, rotor_forces_n
+from qlog.dynamics.nominal import rotor_forces_n
 from qlog.errors import MissingDataError
 from qlog.flight import Flight, Stream, kind_of
-from qlog.signal.smoothing import resample
+from qlog.timebase import estimate_rate
 from qlog.units import G0_M_S2
 from qlog.vehicle import Vehicle
 
@@ -35,6 +35,14 @@ def find_stream(flight: Flight, kind: str, fieldname: str) -> tuple[str, Stream]
     return None
 
 
+def array_of(stream: Stream, fieldname: str) -> np.ndarray:
+    """The array field ``fieldname`` of a stream :func:`find_stream` returned (it is present there)."""
+    a = getattr(stream, fieldname, None)
+    if a is None:
+        raise MissingDataError(f"stream {stream.kind} has no {fieldname}; it has {', '.join(stream.arrays())}")
+    return np.asarray(a)
+
+
 def inventory(flight: Flight) -> str:
     parts = [f"{n}({', '.join(s.arrays())})" for n, s in flight.streams.items()]
     return "; ".join(parts) or "no streams"
@@ -45,36 +53,20 @@ def missing_data(what: str, needs: str, flight: Flight) -> MissingDataError:
                             f"{inventory(flight)}")
 
 
-# -- signal helpers ----------------------------------------------------------------------------------------
+# -- signal helpers (thin adapters of qlog.measure, on the signal's own stamps) --------------------------
 
 def lowpass(t_s: np.ndarray, x: np.ndarray, cutoff_hz: float, zero_phase: bool = True) -> np.ndarray:
-    """4th-order Butterworth low-pass, zero-phase (forward-backward) or causal; no-op if cutoff >= fs/2."""
-    fs = 1.0 / float(np.median(np.diff(t_s)))
-    if cutoff_hz >= 0.45 * fs or x.shape[0] < 30:
-        return np.asarray(x, dtype=float)
-    sos = butter(4, cutoff_hz, fs=fs, output="sos")
-    return sosfiltfilt(sos, x, axis=0) if zero_phase else sosfilt(sos, x, axis=0)
+    """:func:`qlog.measure.lowpass` at the rate of the stamps ``t_s``."""
+    return measure.lowpass(x, estimate_rate(t_s), cutoff_hz, zero_phase)
 
 
-def to_grid(t_src: np.ndarray, x: np.ndarray, t_grid: np.ndarray) -> np.ndarray:
-    """Resample to the grid, low-passing first (zero-phase) when the source is much faster (anti-alias)."""
-    if t_src.size > 30 and t_grid.size > 1:
-        f_src = 1.0 / float(np.median(np.diff(t_src)))
-        f_grid = 1.0 / float(np.median(np.diff(t_grid)))
-        if f_src > 2.5 * f_grid:
-            x = lowpass(t_src, x, 0.4 * f_grid)
-    return resample(t_src, x, t_grid)
-
-
-def hold_last(t_src: np.ndarray, x: np.ndarray, t_grid: np.ndarray) -> np.ndarray:
-    """Zero-order hold (the last sample at or before each grid stamp): causal resampling."""
-    i = np.clip(np.searchsorted(t_src, t_grid, side="right") - 1, 0, t_src.size - 1)
-    return x[i]
+to_grid = measure.to_grid
+hold_last = measure.hold_last
 
 
 def savgol_window_s(t_s: np.ndarray, window_s: float, polyorder: int) -> float:
     """The window savgol_derivative actually uses (odd, > polyorder samples), s."""
-    dt = float(np.median(np.diff(t_s)))
+    dt = 1.0 / estimate_rate(t_s)
     w = max(round(window_s / dt), polyorder + 2)
     w += 1 - w % 2
     return min(w, t_s.size - 1 + t_s.size % 2) * dt
@@ -124,7 +116,7 @@ def attitude_at(flight: Flight, t_s: np.ndarray) -> tuple[np.ndarray, str] | Non
     if found is None:
         return None
     name, s = found
-    return rot.slerp(t_s, s.t_s, s.q_wb), name
+    return rot.slerp(t_s, s.t_s, array_of(s, "q_wb")), name
 
 
 # -- thrust ------------------------------------------------------------------------------------------------
@@ -146,7 +138,7 @@ def rotor_rpm(flight: Flight, vehicle: Vehicle | None) -> tuple[np.ndarray, np.n
     src = str(m.attrs.get("rpm_source", "unknown"))
     tau = float(vehicle.time_constant_s) if vehicle is not None else 0.0
     lagged = src == "commanded" and tau > 0
-    rpm = lag_rotor_rpm(m.t_s, m.rpm, tau) if lagged else np.asarray(m.rpm, dtype=float)
+    rpm = measure.rotor_speeds_rpm(m.t_s, array_of(m, "rpm"), tau, commanded=lagged)
     info = {"stream": name, "rpm_source": src,
             "rotor_lag": f"first-order lag tau = {tau:g} s applied to the commands" if lagged else "none"}
     return m.t_s, rpm, info
@@ -176,7 +168,7 @@ def thrust_source(flight: Flight, vehicle: Vehicle | None, thrust: str,
         found = find_stream(flight, "thrust", "thrust_n")
         if vehicle is None or found is None:
             raise missing_data("thrust_n", "a thrust stream with thrust_n and a vehicle (mass)", flight)
-        return ThrustSource(found[1].t_s, found[1].thrust_n / vehicle.mass_kg, False, rpm,
+        return ThrustSource(found[1].t_s, array_of(found[1], "thrust_n") / vehicle.mass_kg, False, rpm,
                        {"thrust": f"{found[0]}.thrust_n / mass", "mass_kg": float(vehicle.mass_kg)})
     if thrust == "thrust_norm":
         found = find_stream(flight, "thrust", "thrust_norm")
@@ -187,10 +179,10 @@ def thrust_source(flight: Flight, vehicle: Vehicle | None, thrust: str,
         if hover_thrust is not None:
             if not 0 < hover_thrust <= 1:
                 raise ValueError(f"hover_thrust must be in (0, 1], got {hover_thrust}")
-            return ThrustSource(s.t_s, s.thrust_norm * (G0_M_S2 / hover_thrust), False, rpm,
+            return ThrustSource(s.t_s, array_of(s, "thrust_norm") * (G0_M_S2 / hover_thrust), False, rpm,
                            {"thrust": f"{found[0]}.thrust_norm * G0 / hover_thrust (given)",
                             "hover_thrust": float(hover_thrust)})
-        return ThrustSource(s.t_s, np.asarray(s.thrust_norm, dtype=float), True, rpm,
+        return ThrustSource(s.t_s, np.asarray(array_of(s, "thrust_norm"), dtype=float), True, rpm,
                        {"thrust": f"{found[0]}.thrust_norm * k, k estimated by least squares on the in-air "
                                   "samples (hover_thrust = G0 / k)"})
     raise ValueError(f"thrust must be 'auto', 'rotors', 'thrust_n' or 'thrust_norm', got {thrust!r}")
@@ -214,21 +206,25 @@ def calibrate_hover(th: ThrustSource, along: np.ndarray, tn: np.ndarray, mask: n
 
 
 def notch_filter(t_s: np.ndarray, x: np.ndarray, rpm: tuple[np.ndarray, np.ndarray], zero_phase: bool,
-           harmonics: int = 6, q: float = 5.0, fallback_hz: float = 40.0) -> tuple[np.ndarray, str]:
-    """Rotor-harmonic notch cascade (zero-phase: forward then backward), else a low-pass fallback."""
-    fs = 1.0 / float(np.median(np.diff(t_s)))
-    try:
-        from qlog.signal.notch_kernel import notch_cascade, rpm_to_notch_freqs
-    except ImportError:
-        y = lowpass(t_s, x, fallback_hz, zero_phase)
-        return y, (f"qlog.signal.notch_kernel not importable: {'zero-phase' if zero_phase else 'causal'} "
-                   f"4th-order Butterworth low-pass at {fallback_hz:g} Hz instead")
-    f0 = rpm_to_notch_freqs(resample(rpm[0], rpm[1], t_s), fs, harmonics)
-    y = notch_cascade(x, f0, fs, q)
-    if zero_phase:
-        y = notch_cascade(y[::-1], f0[::-1], fs, q)[::-1]
-    kind = "zero-phase (forward-backward)" if zero_phase else "causal"
-    note = f"{kind} rotor-harmonic notch cascade, {harmonics} harmonics per rotor, Q {q:g}"
-    return np.ascontiguousarray(y), note
+                 harmonics: int = 6, q: float = 5.0, *, band_hz: float) -> tuple[np.ndarray, str]:
+    """Rotor-harmonic notch cascade of :func:`qlog.measure.notch_rotor_harmonics`, aliased lines folded.
 
+    Parameters
+    ----------
+    t_s : (N,) s, uniform;  x : (N, 3) samples;  rpm : rotor stamps (M,) s and speeds (M, n) RPM
+    zero_phase : forward-backward on the part above ``2 band_hz``, else one causal pass (as onboard)
+    harmonics, q : lines per rotor, quality factor
+    band_hz : the target's pass band, Hz (folded lines below ``2 band_hz`` are left alone)
 
+    Returns
+    -------
+    (N, 3) filtered samples and a note for ``Targets.method``
+    """
+    fs = estimate_rate(t_s)
+    y = measure.notch_rotor_harmonics(x, fs, t_s, rpm[0], rpm[1], harmonics=harmonics, q=q, band_hz=band_hz,
+                                      zero_phase=zero_phase)
+    kind = (f"zero-phase (forward-backward, on the part above {2 * band_hz:.3g} Hz)" if zero_phase
+            else "causal")
+    note = (f"{kind} rotor-harmonic notch cascade, {harmonics} harmonics per rotor, Q {q:g}, aliased lines "
+            f"notched at their folded frequency when >= {2 * band_hz:.3g} Hz")
+    return y, note

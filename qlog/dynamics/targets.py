@@ -20,8 +20,8 @@ normalised thrust setpoint scaled by a hover-thrust calibration ``u = k thrust_n
 Derivatives are noncausal (thesis 6.8): Savitzky-Golay (default) or an RTS smoother. The
 nominal term is smoothed by the same Savitzky-Golay window so both sides of the subtraction
 have the same bandwidth. The gyro (and a fast accelerometer) first pass a zero-phase
-rotor-harmonic notch cascade (:mod:`qlog.signal.notch_kernel`, forward then backward), or a
-zero-phase low-pass when that kernel is not importable.
+rotor-harmonic notch cascade (:mod:`qlog.measure.notch`, forward then backward, aliased lines
+at their folded frequency), the one ``qlog gap`` uses.
 
 Samples: inside the flight's take-off..landing segments, trimmed 2 s at each end (land detectors
 call take-off while the rotors spool up on the ground) and without samples whose thrust is below
@@ -60,7 +60,8 @@ from qlog.dynamics.target_sources import (
 from qlog.errors import MissingDataError
 from qlog.flight import Flight
 from qlog.models import FeatureSpec, build_inputs
-from qlog.signal.smoothing import resample, rts_smooth, savgol_derivative
+from qlog.signal.smoothing import rts_smooth, savgol_derivative
+from qlog.timebase import resample
 from qlog.units import GRAVITY_W_M_S2
 from qlog.vehicle import Vehicle
 
@@ -213,7 +214,7 @@ def _state_inputs(flight: Flight, t: np.ndarray, q: np.ndarray | None, vel_w: np
     out: dict[str, np.ndarray] = {}
     pos = find_stream(flight, "odometry", "pos_w_m")
     if pos is not None:
-        out["pos_w_m"] = resample(pos[1].t_s, pos[1].pos_w_m, t)
+        out["pos_w_m"] = resample(pos[1].t_s, pos[1].pos_w_m, t, outside="hold")
     if vel_w is not None:
         out["vel_w_m_s"] = vel_w
     if q is not None:
@@ -297,10 +298,10 @@ def _accel_from_specific_force(flight, imu, vel, th: ThrustSource, rate_hz, cuto
     fs = s.rate_hz
     notch_note = "none"
     if th.rpm is not None and fs >= 200.0:
-        f, notch_note = notch_filter(ti, f, th.rpm, zero_phase=True)
+        f, notch_note = notch_filter(ti, f, th.rpm, zero_phase=True, band_hz=cutoff_hz)
     aliased = fs < 2.5 * cutoff_hz
     f_lp = lowpass(ti, f, cutoff_hz)
-    u_i = resample(th.t_s, th.u, ti)
+    u_i = resample(th.t_s, th.u, ti, outside="hold")
     u_lp = lowpass(ti, u_i[:, None], cutoff_hz)[:, 0]
     t0, t1 = max(ti[0], th.t_s[0]), min(ti[-1], th.t_s[-1])
     qs = find_stream(flight, "odometry", "q_wb")
@@ -311,7 +312,7 @@ def _accel_from_specific_force(flight, imu, vel, th: ThrustSource, rate_hz, cuto
         t0, t1 = max(t0, qs[1].t_s[0]), min(t1, qs[1].t_s[-1])
     t = np.arange(math.ceil(t0 * rate_hz), math.floor(t1 * rate_hz) + 1) / rate_hz
     fg = to_grid(ti, f_lp, t)
-    ug = resample(ti, u_lp, t)
+    ug = resample(ti, u_lp, t, outside="hold")
     air, air_note = in_air_mask(flight, t, 2.0 / cutoff_hz, in_air)
     if th.calibrate:
         k = calibrate_hover(th, fg[:, 2], ug, air)
@@ -335,7 +336,7 @@ def _accel_from_specific_force(flight, imu, vel, th: ThrustSource, rate_hz, cuto
     vel_g, obs = None, None
     if vel is not None and vel[1].vel_w_m_s is not None:
         vn, vs = vel
-        vel_g = resample(vs.t_s, vs.vel_w_m_s, t)
+        vel_g = resample(vs.t_s, vs.vel_w_m_s, t, outside="hold")
         qo = attitude_at(flight, vs.t_s)
         if qo is not None:
             uo = to_grid(th.t_s, th_u, vs.t_s)
@@ -379,11 +380,12 @@ def angular_targets(flight: Flight, vehicle: Vehicle, *, window_s: float = 0.04,
     gname, g = gyro
     tg = g.t_s
     w_raw = np.asarray(g.gyro_b_rad_s if g.kind == "imu" else g.rate_b_rad_s, dtype=float)
-    rpm_g = resample(rotors[0], rotors[1], tg)
+    rpm_g = resample(rotors[0], rotors[1], tg, outside="hold")
     fs = g.rate_hz
     if fs >= 4.0 * harmonics:
-        w_f, notch_note = notch_filter(tg, w_raw, (rotors[0], rotors[1]), True, harmonics, notch_q)
-        w_c, _ = notch_filter(tg, w_raw, (rotors[0], rotors[1]), False, harmonics, notch_q)
+        band = (polyorder + 1) / (3.2 * savgol_window_s(tg, window_s, polyorder))  # the derivative's -3 dB
+        w_f, notch_note = notch_filter(tg, w_raw, (rotors[0], rotors[1]), True, harmonics, notch_q, band_hz=band)
+        w_c, _ = notch_filter(tg, w_raw, (rotors[0], rotors[1]), False, harmonics, notch_q, band_hz=band)
     else:
         w_f = w_c = w_raw
         notch_note = f"none (gyro at {fs:.3g} Hz)"
@@ -403,14 +405,14 @@ def angular_targets(flight: Flight, vehicle: Vehicle, *, window_s: float = 0.04,
     inputs: dict[str, np.ndarray] = {"rate_b_rad_s": w_g, "rpm": r_g}
     od = find_stream(flight, "odometry", "vel_w_m_s")
     if od is not None:
-        inputs["vel_w_m_s"] = resample(od[1].t_s, od[1].vel_w_m_s, t)
+        inputs["vel_w_m_s"] = resample(od[1].t_s, od[1].vel_w_m_s, t, outside="hold")
     if att is not None:
         inputs["q_wb"], inputs["yaw_rad"] = att[0], rot.to_euler_zyx(att[0])[:, 2]
         if "vel_w_m_s" in inputs:
             inputs["vel_b_m_s"] = rot.rotate_inverse(att[0], inputs["vel_w_m_s"])
     pos = find_stream(flight, "odometry", "pos_w_m")
     if pos is not None:
-        inputs["pos_w_m"] = resample(pos[1].t_s, pos[1].pos_w_m, t)
+        inputs["pos_w_m"] = resample(pos[1].t_s, pos[1].pos_w_m, t, outside="hold")
     corr = savgol_window_s(tg, window_s, polyorder)
     method = {"target": "angular", "equation": "thesis (5.11)", "correlation_s": corr, "frame": "body",
               "gyro": f"{gname} ({fs:.4g} Hz)", "notch": notch_note, **rotors[2],

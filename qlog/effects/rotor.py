@@ -13,29 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from qlog.dynamics.nominal import lag_rotor_rpm
+from qlog.measure.rotors import lag_rotor_rpm, rotor_speeds_rpm
 from qlog.units import RAD_S_PER_RPM
 from qlog.vehicle import Vehicle
 
 __all__ = ["lagged_bin_means", "net_rotor_spin_rad_s", "rotor_momentum_basis_b", "rotor_speeds_rpm"]
-
-
-def rotor_speeds_rpm(t_s: np.ndarray, rpm: np.ndarray, tau_s: float, commanded: bool = True) -> np.ndarray:
-    """Rotor speeds from the motors stream.
-
-    Parameters
-    ----------
-    t_s : (N,) s;  rpm : (N, n) RPM
-    tau_s : first-order lag, s (ignored for measured speeds)
-    commanded : the stream holds commands (lag them) rather than measured speeds
-
-    Returns
-    -------
-    (N, n) RPM
-    """
-    if not commanded:
-        return np.asarray(rpm, dtype=float)
-    return lag_rotor_rpm(t_s, rpm, float(tau_s))
 
 
 def net_rotor_spin_rad_s(vehicle: Vehicle, rpm: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from qlog.signal.smoothing import resample
+from qlog.timebase import resample
 
 __all__ = ["at_delay"]
 
@@ -18,4 +18,4 @@ def at_delay(t_s: np.ndarray, x: np.ndarray, delay_s: float) -> np.ndarray:
     if delay_s == 0.0:
         return np.asarray(x, dtype=float)
     t = np.asarray(t_s, dtype=float)
-    return resample(t, x, t - delay_s)
+    return resample(t, x, t - delay_s, outside="hold")

@@ -34,11 +34,12 @@ import numpy as np
 from scipy import signal as sps
 
 from qlog import rotations as rot
-from qlog.effects.rotor import rotor_speeds_rpm
 from qlog.errors import MissingDataError
 from qlog.flight import Flight, Imu, Motors, Odometry
-from qlog.signal.smoothing import resample, savgol_derivative
-from qlog.timebase import contiguous_runs
+from qlog.measure import block_mean, butter_lowpass, filtfilt_sos, notch_rotor_harmonics, rotor_speeds_rpm
+from qlog.signal.smoothing import savgol_derivative
+from qlog.timebase import contiguous_runs, resample
+from qlog.units import rpm_to_hz
 from qlog.vehicle import Vehicle
 
 __all__ = ["CHANNELS", "Prepared", "block_mean", "lowpass", "prepare_channels"]
@@ -56,53 +57,8 @@ _UNITS = {"translational": "m/s^2", "specific_force": "m/s^2", "rotational": "ra
 _DERIV_ORDER = {"translational": 1, "specific_force": 0, "rotational": 1}
 
 
-def block_mean(t_src: np.ndarray, x: np.ndarray, t_grid: np.ndarray, hold: bool = False) -> np.ndarray:
-    """Exact average over each bin [g - h/2, g + h/2) of a uniform grid of the continuous signal.
-
-    The signal between samples is the linear interpolant (sampled continuous quantities: IMU,
-    measured rotor speeds) or, with ``hold``, the zero-order hold (commands held until the
-    next one). Averaging the integral, not the samples, keeps the bins centred on the grid
-    stamps whatever the ratio of the rates: a zero-phase boxcar anti-alias filter.
-
-    Parameters
-    ----------
-    t_src : (N,) s increasing;  x : (N, ...) values;  t_grid : (M,) uniform stamps, s
-    hold : zero-order hold instead of linear interpolation
-
-    Returns
-    -------
-    (M, ...) float (the signal is held constant outside its span)
-    """
-    t = np.asarray(t_src, dtype=float)
-    v = np.asarray(x, dtype=float)
-    g = np.asarray(t_grid, dtype=float)
-    flat = v.reshape(t.size, -1)
-    if g.size < 2 or t.size < 2:
-        return resample(t, v, g)
-    h = float(g[1] - g[0])
-    dt = np.diff(t)[:, None]
-    slope = np.zeros_like(flat) if hold else np.vstack([np.diff(flat, axis=0) / dt, np.zeros((1, flat.shape[1]))])
-    seg = flat[:-1] * dt + (0.0 if hold else 0.5 * slope[:-1] * dt * dt)
-    cum = np.vstack([np.zeros((1, flat.shape[1])), np.cumsum(seg, axis=0)])
-
-    def integral(e: np.ndarray) -> np.ndarray:
-        ec = np.clip(e, t[0], t[-1])
-        k = np.clip(np.searchsorted(t, ec, side="right") - 1, 0, t.size - 1)
-        d = (ec - t[k])[:, None]
-        out = cum[k] + flat[k] * d + 0.5 * slope[k] * d * d
-        return out + flat[0] * np.minimum(e - t[0], 0.0)[:, None] + flat[-1] * np.maximum(e - t[-1], 0.0)[:, None]
-
-    edges = np.concatenate([g - 0.5 * h, [g[-1] + 0.5 * h]])
-    ie = integral(edges)
-    out = (ie[1:] - ie[:-1]) / h
-    return out.reshape((g.size,) + v.shape[1:])
-
-
-def lowpass(x: np.ndarray, sos: np.ndarray) -> np.ndarray:
-    """Zero-phase (forward-backward) second-order-sections filter along axis 0."""
-    a = np.asarray(x, dtype=float)
-    pad = min(a.shape[0] - 1, 3 * (2 * len(sos) + 1) * 8)
-    return sps.sosfiltfilt(sos, a, axis=0, padtype="odd", padlen=pad)
+lowpass = filtfilt_sos
+"""Zero-phase (forward-backward) second-order-sections filter along axis 0 (:func:`qlog.measure.filtfilt_sos`)."""
 
 
 @dataclass
@@ -157,49 +113,35 @@ class Prepared:
     def odometry_at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Odometry attitude (N, 4) and world velocity (N, 3) at stamps t_s (odometry clock)."""
         od = self.odometry
+        if od is None or od.q_wb is None:
+            raise MissingDataError("odometry_at needs the odometry attitude (q_wb); the channels were built without it")
         t = np.clip(t_s, od.t_s[0], od.t_s[-1])
-        return rot.slerp(t, od.t_s, od.q_wb), resample(od.t_s, _odometry_velocity(od), t)
+        return rot.slerp(t, od.t_s, od.q_wb), resample(od.t_s, _odometry_velocity(od), t, outside="hold")
 
 
 def _odometry_velocity(od: Odometry) -> np.ndarray:
     if od.vel_w_m_s is not None:
         return od.vel_w_m_s
+    if od.pos_w_m is None:
+        raise MissingDataError("the odometry has neither vel_w_m_s nor pos_w_m")
     return savgol_derivative(od.t_s, od.pos_w_m, window_s=max(0.1, 7.0 / max(od.rate_hz, 1e-9)), polyorder=2)
 
 
-def _butter(fc_hz: float, fs_hz: float) -> np.ndarray:
-    return sps.butter(4, fc_hz, fs=fs_hz, output="sos")
+_butter = butter_lowpass
 
 
 def _notch(imu: Imu, t_rotor: np.ndarray, rpm_rotor: np.ndarray, fc_hz: float, q: float,
            harmonics: int) -> tuple[Imu, dict[str, Any]]:
-    """Zero-phase RPM-tracking notch cascade on gyro and accelerometer (aliased lines folded)."""
+    """Zero-phase RPM-tracking notch cascade on gyro and accelerometer (:mod:`qlog.measure.notch`)."""
     fs = imu.rate_hz
-    max_line = float(np.max(rpm_rotor)) / 60.0 * harmonics if rpm_rotor.size else 0.0
+    max_line = float(rpm_to_hz(np.max(rpm_rotor))) * harmonics if rpm_rotor.size else 0.0
     if fs < 200.0 or max_line <= 0:
         return imu, {"applied": False, "why": f"IMU at {fs:.1f} Hz: rotor lines alias anywhere; low-pass only"}
-    try:
-        from qlog.signal.notch_bands import notch_centres
-        from qlog.signal.notch_kernel import notch_cascade
-    except ImportError as e:  # pragma: no cover - numba missing
-        return imu, {"applied": False, "why": f"notch kernel unavailable ({e}); low-pass only"}
-    rpm = np.clip(resample(t_rotor, rpm_rotor, imu.t_s), 0.0, None)
-    k = np.arange(1, harmonics + 1)
-    lines = (rpm[:, :, None] / 60.0 * k).reshape(len(rpm), -1)
-    f0 = notch_centres(lines, fs, fold=True, fold_min_hz=2.0 * fc_hz)
-    f0 = np.where(f0 < 0.49 * fs, f0, 0.0)
-    # Only the part above 2 fc goes through the notches: a notch whose centre moves with the
-    # rotors modulates whatever passes it, and the large slow body motion must not pass it.
-    split = sps.butter(4, 2.0 * fc_hz, fs=fs, output="sos")
-    out = {}
+    out: dict[str, np.ndarray | None] = {}
     for name in ("gyro_b_rad_s", "accel_b_m_s2"):
         x = getattr(imu, name)
-        if x is None:
-            out[name] = None
-            continue
-        low = lowpass(x, split)
-        y = notch_cascade(x - low, f0, fs, q)
-        out[name] = low + notch_cascade(y[::-1], f0[::-1], fs, q)[::-1]
+        out[name] = None if x is None else notch_rotor_harmonics(
+            x, fs, imu.t_s, t_rotor, rpm_rotor, harmonics=harmonics, q=q, band_hz=fc_hz)
     info = {"applied": True, "form": "px4 (= scipy iirnotch)", "q": q, "harmonics": harmonics,
             "passes": "forward-backward (zero phase), on the part above 2 fc only",
             "folded_min_hz": 2.0 * fc_hz, "fs_hz": fs}
@@ -295,6 +237,8 @@ def prepare_channels(flight: Flight, vehicle: Vehicle, tau0_s: float, work_hz: f
         else:
             t0, t1 = o0, o1
     if imu is None:
+        if od is None:  # its overlap with the rotor speeds was too short
+            raise MissingDataError("qlog gap needs an IMU or odometry overlapping the rotor speeds")
         t0, t1 = max(t0, od.t_s[0]), min(t1, od.t_s[-1])
     if t1 - t0 < 4.0:
         raise MissingDataError(f"the streams qlog gap needs overlap for {max(t1 - t0, 0):.2f} s; at least 4 s needed")
@@ -329,7 +273,7 @@ def prepare_channels(flight: Flight, vehicle: Vehicle, tau0_s: float, work_hz: f
             fc["specific_force"], sos["specific_force"] = fc_i, sos_i
             floor["specific_force"] = _noise_floor(acc_w, w_hz, fc_i, 0, sos_i)
     if rate_w is None and od is not None and od.rate_b_rad_s is not None:
-        rate_w = resample(od.t_s, od.rate_b_rad_s, t_w)
+        rate_w = resample(od.t_s, od.rate_b_rad_s, t_w, outside="hold")
         used["rate_source"] = "odometry body rates"
     if rate_w is not None:
         deriv = savgol_derivative(t_w, lowpass(rate_w, sos_i), window_s=4.5 / w_hz, polyorder=2)
@@ -339,7 +283,7 @@ def prepare_channels(flight: Flight, vehicle: Vehicle, tau0_s: float, work_hz: f
         floor["rotational"] = _noise_floor(savgol_derivative(t_w, rate_w, 4.5 / w_hz, 2), w_hz, fc_i, 1, sos_i)
     if od is not None:
         sos_o = _butter(fc_o, w_hz)
-        v_w = resample(od.t_s, _odometry_velocity(od), t_w)
+        v_w = resample(od.t_s, _odometry_velocity(od), t_w, outside="hold")
         measured["translational"] = savgol_derivative(t_w, lowpass(v_w, sos_o), 4.5 / w_hz, 2)[::step]
         fc["translational"], sos["translational"] = fc_o, sos_o
         floor["translational"] = _noise_floor(savgol_derivative(t_w, v_w, 4.5 / w_hz, 2), w_hz, fc_o, 1, sos_o,

@@ -7,7 +7,6 @@ savgol_derivative  local polynomial fit over a window (Savitzky-Golay): a zero-p
                    whose -3 dB point is ~ (polyorder + 1) / (3.2 window_s) for the smoothing case
 rts_smooth         constant-acceleration Kalman filter + Rauch-Tung-Striebel smoother per axis:
                    the optimal noncausal estimate when the jerk is white with a known PSD
-resample           linear interpolation onto new stamps, time-major
 """
 
 from __future__ import annotations
@@ -17,38 +16,21 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_filter
 
-__all__ = ["Smoothed", "resample", "rts_smooth", "savgol_derivative"]
+__all__ = ["Smoothed", "rts_smooth", "savgol_derivative"]
 
 _UNEVEN_TOL = 1e-3
 """Relative spread of the sample periods above which stamps count as uneven."""
 
 
-def resample(t_src: np.ndarray, x: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
-    """Linear interpolation of a time-major array onto new stamps (held constant outside the span).
+def _interp(t: np.ndarray, v: np.ndarray, tn: np.ndarray) -> np.ndarray:
+    """Linear interpolation between a signal's own stamps and its uniform re-gridding (ends held).
 
-    Parameters
-    ----------
-    t_src : (N,) s, strictly increasing
-    x : (N, ...) values
-    t_dst : (M,) s
-
-    Returns
-    -------
-    (M, ...) float
+    Stream resampling is :func:`qlog.timebase.resample`; signal is DSP on arrays and does not
+    import the core's stream modules, so the uneven-stamp step of :func:`savgol_derivative` uses
+    numpy's interpolation directly.
     """
-    t = np.asarray(t_src, dtype=float)
-    v = np.asarray(x, dtype=float)
-    tn = np.asarray(t_dst, dtype=float)
-    if v.shape[0] != t.size:
-        raise ValueError(f"x has {v.shape[0]} rows for {t.size} stamps")
-    if t.size == 0:
-        raise ValueError("resample needs at least one source sample")
     flat = v.reshape(t.size, -1)
-    if t.size == 1:
-        return np.repeat(v[:1], tn.size, axis=0)
-    i = np.clip(np.searchsorted(t, tn, side="right") - 1, 0, t.size - 2)
-    s = np.clip((tn - t[i]) / (t[i + 1] - t[i]), 0.0, 1.0)[:, None]
-    out = flat[i] * (1.0 - s) + flat[i + 1] * s
+    out = np.column_stack([np.interp(tn, t, flat[:, j]) for j in range(flat.shape[1])])
     return out.reshape((tn.size,) + v.shape[1:])
 
 
@@ -97,10 +79,10 @@ def savgol_derivative(t_s: np.ndarray, x: np.ndarray, window_s: float, polyorder
         w = _window_samples(window_s, dt, polyorder, t.size)
         return savgol_filter(v, w, polyorder, deriv=deriv, delta=dt, axis=0, mode="interp")
     tg = t[0] + np.arange(int(np.floor((t[-1] - t[0]) / dt)) + 1) * dt
-    vg = resample(t, v, tg)
+    vg = _interp(t, v, tg)
     w = _window_samples(window_s, dt, polyorder, tg.size)
     dg = savgol_filter(vg, w, polyorder, deriv=deriv, delta=dt, axis=0, mode="interp")
-    return resample(tg, dg, t)
+    return _interp(tg, dg, t)
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,9 @@ from qlog.dynamics.targets import accel_targets, angular_targets, build_targets
 from qlog.errors import MissingDataError
 from qlog.flight import Thrust
 from qlog.models import FeatureSpec
-from qlog.signal.smoothing import resample, savgol_derivative
+from qlog.signal.smoothing import savgol_derivative
 from qlog.sim import simulate
+from qlog.timebase import resample
 
 DRAG = {"quadratic_drag": {"c": [0.05, 0.05, 0.02]}}
 
@@ -24,7 +25,7 @@ def _true_disturbance_w(res, t_s):
     """a_true - (u z + g) from the simulator's true states and rotor speeds, smoothed like the target."""
     s = res.states
     d = s.accel_w_m_s2 - nominal_accel_w(res.vehicle, s.q_wb, s.rotor_rpm)
-    return resample(s.t_s, savgol_derivative(s.t_s, d, 0.25, 3, deriv=0), t_s)
+    return resample(s.t_s, savgol_derivative(s.t_s, d, 0.25, 3, deriv=0), t_s, outside="hold")
 
 
 def test_velocity_target_recovers_the_injected_drag(fast):

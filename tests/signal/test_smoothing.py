@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from qlog.signal.smoothing import resample, rts_smooth, savgol_derivative
+from qlog.signal.smoothing import rts_smooth, savgol_derivative
 
 
 def test_savgol_derivative_of_sine_even_and_uneven():
@@ -47,10 +47,3 @@ def test_rts_recovers_velocity_and_acceleration():
     assert s.pos.shape == (t.size, 2)
     with pytest.raises(ValueError):
         rts_smooth(t, p, accel_psd=0.0, meas_std=1.0)
-
-
-def test_resample_linear_and_clamped():
-    t = np.array([0.0, 1.0, 2.0])
-    x = np.array([[0.0, 1.0], [2.0, 3.0], [4.0, 5.0]])
-    out = resample(t, x, np.array([-1.0, 0.5, 1.5, 3.0]))
-    assert np.allclose(out, [[0, 1], [1, 2], [3, 4], [4, 5]])
