@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from qlog.timebase import estimate_rate
+
 __all__ = ["ACCEL_GAINS", "ANGULAR_GAINS", "ObserverResult", "estimate_lag_s", "replay_accel_observer",
            "replay_angular_observer", "replay_observer"]
 
@@ -189,7 +191,7 @@ def estimate_lag_s(t_s: np.ndarray, reference: np.ndarray, estimate: np.ndarray,
     n = t.size
     if n < 16:
         return float("nan")
-    dt = float(np.median(np.diff(t)))
+    dt = 1.0 / estimate_rate(t)
     m = int(min(round(max_lag_s / dt), n // 4))
     rc = r[m:n - m] - np.mean(r[m:n - m])
     nr = float(np.linalg.norm(rc))

@@ -17,15 +17,9 @@ import math
 import numpy as np
 from scipy import signal
 
-__all__ = ["BandPower", "complementary_table", "complementary_variance", "complementary_weight", "fold_hz", "notch_centres"]
+from qlog.signal.harmonics import fold_frequency
 
-
-def fold_hz(f_hz: np.ndarray, fs_hz: float) -> np.ndarray:
-    """Apparent frequency |f - k fs| (nearest k) of a tone at ``f_hz`` sampled at ``fs_hz``."""
-    f = np.asarray(f_hz, dtype=np.float64)
-    if f.size and np.all(f < fs_hz / 2) and np.all(f >= 0):
-        return f.copy()
-    return np.abs(f - fs_hz * np.round(f / fs_hz))
+__all__ = ["BandPower", "complementary_table", "complementary_variance", "complementary_weight", "notch_centres"]
 
 
 def notch_centres(line_hz: np.ndarray, fs_hz: float, fold: bool = True, fold_min_hz: float = 0.0) -> np.ndarray:
@@ -35,7 +29,7 @@ def notch_centres(line_hz: np.ndarray, fs_hz: float, fold: bool = True, fold_min
     f = np.asarray(line_hz, dtype=np.float64)
     if not fold or (f.size and np.all(f < fs_hz / 2)):
         return f.copy()
-    folded = fold_hz(f, fs_hz)
+    folded, _ = fold_frequency(f, fs_hz)
     return np.where(f < fs_hz / 2, f, np.where(folded >= fold_min_hz, folded, 0.0))
 
 

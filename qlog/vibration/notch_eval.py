@@ -27,8 +27,9 @@ import numpy as np
 from qlog.errors import MissingDataError
 from qlog.flight import Flight, Imu, Motors
 from qlog.jsonable import to_jsonable
+from qlog.signal.harmonics import fold_frequency
 from qlog.signal.notch import bank_metrics, design_comparison, design_notch
-from qlog.signal.notch_bands import BandPower, complementary_table, fold_hz, notch_centres
+from qlog.signal.notch_bands import BandPower, complementary_table, notch_centres
 from qlog.signal.notch_kernel import notch_cascade, rpm_to_notch_freqs, smooth_rpm
 from qlog.vibration.notch_replay import (
     FIRMWARES,
@@ -246,7 +247,7 @@ def notch_analysis(
     bw = 2.0 * bands["raw"].df_hz if band_hz is None else float(band_hz)
     lines = line_hz[keep]
     med_rpm = np.median(rpm[keep], axis=0)
-    seen = fold_hz(lines, fs)
+    seen, _ = fold_frequency(lines, fs)
     where = bands["raw"].bins(seen, bw)  # (frames, lines): the same frames for every stage
     e_raw = bands["raw"].energy(where)
     e_stage = {k: b.energy(where) for k, b in bands.items() if k != "raw"}
