@@ -206,7 +206,8 @@ def calibrate_hover(th: ThrustSource, along: np.ndarray, tn: np.ndarray, mask: n
 
 
 def notch_filter(t_s: np.ndarray, x: np.ndarray, rpm: tuple[np.ndarray, np.ndarray], zero_phase: bool,
-                 harmonics: int = 6, q: float = 5.0, *, band_hz: float) -> tuple[np.ndarray, str]:
+                 harmonics: int = 6, q: float = 5.0, *, band_hz: float,
+                 split_hz: float | None = None) -> tuple[np.ndarray, str]:
     """Rotor-harmonic notch cascade of :func:`qlog.measure.notch_rotor_harmonics`, aliased lines folded.
 
     Parameters
@@ -215,6 +216,7 @@ def notch_filter(t_s: np.ndarray, x: np.ndarray, rpm: tuple[np.ndarray, np.ndarr
     zero_phase : forward-backward on the part above ``2 band_hz``, else one causal pass (as onboard)
     harmonics, q : lines per rotor, quality factor
     band_hz : the target's pass band, Hz (folded lines below ``2 band_hz`` are left alone)
+    split_hz : notch only the part above this (default ``2 band_hz``; :mod:`qlog.measure.notch`)
 
     Returns
     -------
@@ -222,9 +224,9 @@ def notch_filter(t_s: np.ndarray, x: np.ndarray, rpm: tuple[np.ndarray, np.ndarr
     """
     fs = estimate_rate(t_s)
     y = measure.notch_rotor_harmonics(x, fs, t_s, rpm[0], rpm[1], harmonics=harmonics, q=q, band_hz=band_hz,
-                                      zero_phase=zero_phase)
-    kind = (f"zero-phase (forward-backward, on the part above {2 * band_hz:.3g} Hz)" if zero_phase
-            else "causal")
+                                      zero_phase=zero_phase, split_hz=split_hz)
+    split = 2.0 * band_hz if split_hz is None else split_hz
+    kind = f"zero-phase (forward-backward, on the part above {split:.3g} Hz)" if zero_phase else "causal"
     note = (f"{kind} rotor-harmonic notch cascade, {harmonics} harmonics per rotor, Q {q:g}, aliased lines "
             f"notched at their folded frequency when >= {2 * band_hz:.3g} Hz")
     return y, note

@@ -384,7 +384,9 @@ def angular_targets(flight: Flight, vehicle: Vehicle, *, window_s: float = 0.04,
     fs = g.rate_hz
     if fs >= 4.0 * harmonics:
         band = (polyorder + 1) / (3.2 * savgol_window_s(tg, window_s, polyorder))  # the derivative's -3 dB
-        w_f, notch_note = notch_filter(tg, w_raw, (rotors[0], rotors[1]), True, harmonics, notch_q, band_hz=band)
+        # split at the band, not twice it: no sharp low-pass follows to remove what leaks below the split
+        w_f, notch_note = notch_filter(tg, w_raw, (rotors[0], rotors[1]), True, harmonics, notch_q, band_hz=band,
+                                       split_hz=band)
         w_c, _ = notch_filter(tg, w_raw, (rotors[0], rotors[1]), False, harmonics, notch_q, band_hz=band)
     else:
         w_f = w_c = w_raw

@@ -49,7 +49,7 @@ def rotor_line_centres(rpm: np.ndarray, fs_hz: float, harmonics: int, fold_min_h
 
 def notch_rotor_harmonics(x: np.ndarray, fs_hz: float, t_s: np.ndarray, rotor_t_s: np.ndarray,
                           rotor_rpm: np.ndarray, *, harmonics: int, q: float, band_hz: float,
-                          zero_phase: bool = True) -> np.ndarray:
+                          zero_phase: bool = True, split_hz: float | None = None) -> np.ndarray:
     """Rotor-harmonic notch cascade (PX4 form = scipy iirnotch) on a time-major signal.
 
     Parameters
@@ -58,10 +58,13 @@ def notch_rotor_harmonics(x: np.ndarray, fs_hz: float, t_s: np.ndarray, rotor_t_
     fs_hz : sample rate of ``x``, Hz
     t_s : (N,) s;  rotor_t_s : (M,) s;  rotor_rpm : (M, n) RPM, linearly interpolated to ``t_s``
     harmonics, q : lines per rotor and the notches' quality factor
-    band_hz : the channel's pass band: notches act on the part of ``x`` above ``2 band_hz``
-        (zero-phase Butterworth split) and folded lines below ``2 band_hz`` are not notched
+    band_hz : the channel's pass band: folded lines below ``2 band_hz`` are not notched
     zero_phase : forward then backward through the cascade, on the split; else one causal pass
         over the whole signal, as onboard
+    split_hz : notches act on the part of ``x`` above this (zero-phase 4th-order Butterworth
+        split; default ``2 band_hz``). About ``(f / split_hz)^-8`` of a line at ``f`` stays in the
+        part below, unnotched: a channel without a sharp low-pass after the notch (a
+        Savitzky-Golay derivative) splits lower
 
     Returns
     -------
@@ -72,6 +75,6 @@ def notch_rotor_harmonics(x: np.ndarray, fs_hz: float, t_s: np.ndarray, rotor_t_
     a = np.asarray(x, dtype=float)
     if not zero_phase:
         return np.ascontiguousarray(notch_cascade(a, f0, fs_hz, q))
-    low = filtfilt_sos(a, butter_lowpass(2.0 * band_hz, fs_hz))
+    low = filtfilt_sos(a, butter_lowpass(2.0 * band_hz if split_hz is None else split_hz, fs_hz))
     y = notch_cascade(a - low, f0, fs_hz, q)
     return np.ascontiguousarray(low + notch_cascade(y[::-1], f0[::-1], fs_hz, q)[::-1])
