@@ -1,4 +1,8 @@
-"""Time bases of multi-rate streams: rates, gaps, overlap, resampling and clock mapping.
+"""Time bases of sampled signals: rates, gaps, resampling and clock mapping, on arrays.
+
+Streams and flights on other stamps or clocks are :mod:`qlog.clock`; this module imports no
+qlog module, so that every layer down to ``signal`` shares one resampler, one gap rule and one
+rate estimate.
 
 A clock mapping takes stamps of one recorder onto another's clock::
 
@@ -10,14 +14,10 @@ stream's own ``t_s`` (seconds since its flight's ``meta.t0_ns``).
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 
 import numpy as np
 from scipy.interpolate import CubicSpline
-
-from qlog import rotations as rot
-from qlog.flight import Flight, Stream
 
 GAP_FACTOR = 5.0
 """An interval longer than GAP_FACTOR x the median period splits a stream into runs."""
@@ -56,20 +56,6 @@ def contiguous_runs(t_s: np.ndarray, max_gap_s: float | None = None) -> list[sli
     cuts = np.flatnonzero(dt > limit) + 1
     bounds = np.concatenate([[0], cuts, [t.size]])
     return [slice(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
-
-
-def overlap(*spans: tuple[float, float] | Stream) -> tuple[float, float] | None:
-    """Common interval of several ``(t_start_s, t_end_s)`` spans or streams; None if they do not overlap."""
-    if not spans:
-        raise ValueError("overlap needs at least one span")
-    lo, hi = -np.inf, np.inf
-    for s in spans:
-        if isinstance(s, Stream):
-            if not len(s):
-                return None
-            s = (float(s.t_s[0]), float(s.t_s[-1]))
-        lo, hi = max(lo, float(s[0])), min(hi, float(s[1]))
-    return (lo, hi) if hi > lo else None
 
 
 def uniform_grid(t_start_s: float, t_end_s: float, fs_hz: float) -> np.ndarray:
@@ -123,24 +109,6 @@ def resample(t_s: np.ndarray, values: np.ndarray, t_new: np.ndarray, method: str
     return out.reshape((tn.size,) + v.shape[1:])
 
 
-def resample_stream(stream: Stream, t_new: np.ndarray) -> Stream:
-    """A stream at new stamps inside its span: arrays linearly, ``q_wb`` by slerp.
-
-    Raises
-    ------
-    ValueError
-        A stamp of ``t_new`` lies outside ``[t_s[0], t_s[-1]]``.
-    """
-    tn = np.asarray(t_new, dtype=float)
-    if len(stream) < 2 or tn.size and (tn[0] < stream.t_s[0] or tn[-1] > stream.t_s[-1]):
-        raise ValueError(f"{stream.kind}: new stamps must lie inside the stream's span "
-                         f"[{stream.t_s[0] if len(stream) else 0:.6f}, {stream.t_s[-1] if len(stream) else 0:.6f}] s")
-    kw = {}
-    for name, a in stream.arrays().items():
-        kw[name] = rot.slerp(tn, stream.t_s, a) if name == "q_wb" else resample(stream.t_s, a, tn)
-    return type(stream)(tn, attrs=stream.attrs, **kw)
-
-
 def map_time(t_s: np.ndarray | float, offset_s: float, drift: float = 0.0) -> np.ndarray:
     """Stamps on the target clock: ``(1 + drift) * t_s + offset_s``. (N,) s -> (N,) s."""
     return (1.0 + drift) * np.asarray(t_s, dtype=float) + offset_s
@@ -149,18 +117,3 @@ def map_time(t_s: np.ndarray | float, offset_s: float, drift: float = 0.0) -> np
 def unmap_time(t_s: np.ndarray | float, offset_s: float, drift: float = 0.0) -> np.ndarray:
     """Inverse of :func:`map_time`: target-clock stamps back onto the source clock."""
     return (np.asarray(t_s, dtype=float) - offset_s) / (1.0 + drift)
-
-
-def shift_stream(stream: Stream, offset_s: float, drift: float = 0.0) -> Stream:
-    """The stream with every stamp mapped by :func:`map_time` (drift must keep time increasing)."""
-    if not drift > -1.0:
-        raise ValueError(f"drift must be > -1, got {drift}")
-    return dataclasses.replace(stream, t_s=map_time(stream.t_s, offset_s, drift))
-
-
-def shift_flight(flight: Flight, offset_s: float, drift: float = 0.0) -> Flight:
-    """Every stream and segment of a flight mapped onto another clock (meta otherwise unchanged)."""
-    streams = {k: shift_stream(s, offset_s, drift) for k, s in flight.streams.items()}
-    segs = tuple((float(map_time(a, offset_s, drift)), float(map_time(b, offset_s, drift)))
-                 for a, b in flight.meta.segments)
-    return Flight(dataclasses.replace(flight.meta, segments=segs), streams)

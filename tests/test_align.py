@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 from scipy.signal import decimate
 
+from qlog.clock import shift_flight
 from qlog.flight import Battery, Flight, FlightMeta, Imu, Odometry
 from qlog.io import load
 from qlog.sim import simulate
 from qlog.sync.align import AlignmentError, align_flights, chance_std, masked_ncc, observables
-from qlog.timebase import shift_flight, unmap_time
+from qlog.timebase import unmap_time
 
 OFFSET_S = 3.7123457
 """Sim time at which the second recorder's clock reads 0: it starts 3.7 s after the SD log."""

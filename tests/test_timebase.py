@@ -4,19 +4,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from qlog import rotations as rot
+from qlog.clock import overlap, resample_stream, shift_flight, shift_stream
 from qlog.flight import Flight, FlightMeta, Imu, Odometry
-from qlog.timebase import (
-    contiguous_runs,
-    estimate_rate,
-    map_time,
-    overlap,
-    resample,
-    resample_stream,
-    shift_flight,
-    shift_stream,
-    uniform_grid,
-    unmap_time,
-)
+from qlog.timebase import contiguous_runs, estimate_rate, map_time, resample, uniform_grid, unmap_time
 
 
 def test_estimate_rate_is_the_median_rate():

@@ -17,7 +17,8 @@ from scipy.ndimage import percentile_filter
 from scipy.signal import ShortTimeFFT, get_window
 
 from qlog.signal.harmonics import fold_frequency
-from qlog.signal.spectrum import contiguous_runs, frame_layout
+from qlog.signal.spectrum import frame_layout
+from qlog.timebase import contiguous_runs
 
 __all__ = ["LineSpectrum", "comb_score", "line_db", "line_spectrum"]
 
@@ -85,7 +86,7 @@ def line_spectrum(t_s: np.ndarray, x: np.ndarray, fs_hz: float, window_s: float,
     nperseg, hop = frame_layout(fs_hz, window_s, overlap)
     fft = ShortTimeFFT(get_window("hann", nperseg), hop, fs_hz, mfft=PAD * nperseg, scale_to="psd")
     spans, psds = [], []
-    for run in contiguous_runs(t_s, fs_hz, max_gap_periods):
+    for run in contiguous_runs(t_s, max_gap_s=max_gap_periods / fs_hz):
         n = run.stop - run.start
         if n < nperseg:
             continue

@@ -16,22 +16,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_filter
 
+from qlog.timebase import resample
+
 __all__ = ["Smoothed", "rts_smooth", "savgol_derivative"]
 
 _UNEVEN_TOL = 1e-3
 """Relative spread of the sample periods above which stamps count as uneven."""
-
-
-def _interp(t: np.ndarray, v: np.ndarray, tn: np.ndarray) -> np.ndarray:
-    """Linear interpolation between a signal's own stamps and its uniform re-gridding (ends held).
-
-    Stream resampling is :func:`qlog.timebase.resample`; signal is DSP on arrays and does not
-    import the core's stream modules, so the uneven-stamp step of :func:`savgol_derivative` uses
-    numpy's interpolation directly.
-    """
-    flat = v.reshape(t.size, -1)
-    out = np.column_stack([np.interp(tn, t, flat[:, j]) for j in range(flat.shape[1])])
-    return out.reshape((tn.size,) + v.shape[1:])
 
 
 def _window_samples(window_s: float, dt: float, polyorder: int, n: int) -> int:
@@ -79,10 +69,10 @@ def savgol_derivative(t_s: np.ndarray, x: np.ndarray, window_s: float, polyorder
         w = _window_samples(window_s, dt, polyorder, t.size)
         return savgol_filter(v, w, polyorder, deriv=deriv, delta=dt, axis=0, mode="interp")
     tg = t[0] + np.arange(int(np.floor((t[-1] - t[0]) / dt)) + 1) * dt
-    vg = _interp(t, v, tg)
+    vg = resample(t, v, tg, outside="hold")
     w = _window_samples(window_s, dt, polyorder, tg.size)
     dg = savgol_filter(vg, w, polyorder, deriv=deriv, delta=dt, axis=0, mode="interp")
-    return _interp(tg, dg, t)
+    return resample(tg, dg, t, outside="hold")
 
 
 @dataclass(frozen=True)

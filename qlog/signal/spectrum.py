@@ -6,11 +6,12 @@ variance: white noise of density ``d`` unit/sqrt(Hz) reads ``d**2`` everywhere.
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import ShortTimeFFT, get_window, welch
+
+from qlog.timebase import contiguous_runs, estimate_rate
 
 WINDOW = "hann"
 
@@ -105,13 +106,6 @@ def stft_spectrogram(x: np.ndarray, fs_hz: float, window_s: float = 0.5, overlap
                        t_span_s=span)
 
 
-def contiguous_runs(t_s: np.ndarray, fs_hz: float, max_gap_periods: float = 2.0) -> list[slice]:
-    """Index runs of ``t_s`` without a gap longer than ``max_gap_periods / fs_hz``."""
-    cut = np.flatnonzero(np.diff(t_s) > max_gap_periods / fs_hz) + 1
-    edges = np.concatenate([[0], cut, [t_s.size]])
-    return [slice(int(a), int(b)) for a, b in itertools.pairwise(edges) if b > a]
-
-
 def stamped_spectrogram(t_s: np.ndarray, x: np.ndarray, fs_hz: float | None = None, window_s: float = 0.5,
                         overlap: float = 0.75, max_gap_periods: float = 2.0) -> Spectrogram:
     """Spectrogram of time-stamped samples with gaps (dropouts, logging pauses).
@@ -140,9 +134,9 @@ def stamped_spectrogram(t_s: np.ndarray, x: np.ndarray, fs_hz: float | None = No
     if fs_hz is None:
         if t_s.size < 2:
             raise ValueError("need >= 2 stamps to estimate fs_hz")
-        fs_hz = float(1.0 / np.median(np.diff(t_s)))
+        fs_hz = estimate_rate(t_s)
     parts = []
-    for run in contiguous_runs(t_s, fs_hz, max_gap_periods):
+    for run in contiguous_runs(t_s, max_gap_s=max_gap_periods / fs_hz):
         s = stft_spectrogram(x[run], fs_hz, window_s, overlap, axis=0)
         if s.t_s.size == 0:
             continue

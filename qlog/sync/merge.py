@@ -20,10 +20,11 @@ import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
+from qlog.clock import shift_flight
 from qlog.errors import Issue
 from qlog.flight import Flight, FlightMeta, Source
 from qlog.sync.align import Alignment, align_flights
-from qlog.timebase import map_time, shift_flight
+from qlog.timebase import map_time
 
 ALIGN_MODES = ("auto", "none", "clock")
 STATUS_ORDER = ("complete", "truncated", "malformed")

@@ -17,7 +17,8 @@ import pytest
 
 import qlog.io
 from qlog.errors import MissingDataError
-from qlog.signal.spectrum import contiguous_runs, welch_psd
+from qlog.signal.spectrum import welch_psd
+from qlog.timebase import contiguous_runs
 from qlog.vibration.bf_replay import replay_betaflight_gyro
 from qlog.vibration.notch_eval import notch_report
 from qlog.vibration.rotor_estimate import estimate_rotor_frequencies, with_estimated_motors
@@ -158,7 +159,7 @@ def test_ardupilot_batch_sampler_fragment(real):
     raw = flight.get("imu_raw")
     # 18 ISBD fragments of 32 samples of one batch, contiguous at 2 kHz: 576 samples, 0.287 s
     assert len(raw) == 576 and raw.rate_hz == pytest.approx(2000.3, abs=0.5)
-    assert len(contiguous_runs(raw.t_s, raw.rate_hz)) == 1
+    assert len(contiguous_runs(raw.t_s, max_gap_s=2.0 / raw.rate_hz)) == 1
     assert flight.imu.rate_hz == pytest.approx(25.0, abs=1.0)
     assert np.all(flight.motors.command_norm == 0)  # disarmed on the bench
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from qlog.signal.spectrum import contiguous_runs, stamped_spectrogram, stft_spectrogram, welch_psd
+from qlog.signal.spectrum import stamped_spectrogram, stft_spectrogram, welch_psd
+from qlog.timebase import contiguous_runs
 
 FS = 1000.0
 
@@ -69,7 +70,7 @@ def test_stamped_spectrogram_splits_at_gaps_and_follows_the_stamps():
     t = np.arange(6000) / FS
     t = np.concatenate([t[:2500], t[3000:] + 0.2])  # a 0.7 s hole
     x = np.sin(2 * np.pi * 50 * t)
-    runs = contiguous_runs(t, FS)
+    runs = contiguous_runs(t, max_gap_s=2.0 / FS)  # the spectrogram's default: 2 periods
     assert [(r.start, r.stop) for r in runs] == [(0, 2500), (2500, 5500)]
     s = stamped_spectrogram(t, x, window_s=0.5)
     assert s.fs_hz == pytest.approx(FS)
