@@ -20,6 +20,7 @@ from qlog.dynamics.nominal import rotor_forces_n
 from qlog.errors import MissingDataError
 from qlog.flight import Flight, Stream, kind_of
 from qlog.timebase import estimate_rate
+from qlog.timebase import resample as timebase_resample
 from qlog.units import G0_M_S2
 from qlog.vehicle import Vehicle
 
@@ -58,6 +59,12 @@ def missing_data(what: str, needs: str, flight: Flight) -> MissingDataError:
 def lowpass(t_s: np.ndarray, x: np.ndarray, cutoff_hz: float, zero_phase: bool = True) -> np.ndarray:
     """:func:`qlog.measure.lowpass` at the rate of the stamps ``t_s``."""
     return measure.lowpass(x, estimate_rate(t_s), cutoff_hz, zero_phase)
+
+
+def resample(t_src: np.ndarray, x: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
+    """:func:`qlog.timebase.resample` holding the end values: a target's grid may reach a little past a
+    stream's span (the streams of one flight start and stop at slightly different stamps)."""
+    return timebase_resample(t_src, x, t_dst, outside="hold")
 
 
 to_grid = measure.to_grid

@@ -50,6 +50,7 @@ from qlog.dynamics.target_sources import (
     lowpass,
     missing_data,
     notch_filter,
+    resample,
     rotor_rpm,
     savgol_window_s,
     thrust_floor,
@@ -61,7 +62,6 @@ from qlog.errors import MissingDataError
 from qlog.flight import Flight
 from qlog.models import FeatureSpec, build_inputs
 from qlog.signal.smoothing import rts_smooth, savgol_derivative
-from qlog.timebase import resample
 from qlog.units import GRAVITY_W_M_S2
 from qlog.vehicle import Vehicle
 
@@ -214,7 +214,7 @@ def _state_inputs(flight: Flight, t: np.ndarray, q: np.ndarray | None, vel_w: np
     out: dict[str, np.ndarray] = {}
     pos = find_stream(flight, "odometry", "pos_w_m")
     if pos is not None:
-        out["pos_w_m"] = resample(pos[1].t_s, pos[1].pos_w_m, t, outside="hold")
+        out["pos_w_m"] = resample(pos[1].t_s, pos[1].pos_w_m, t)
     if vel_w is not None:
         out["vel_w_m_s"] = vel_w
     if q is not None:
@@ -301,7 +301,7 @@ def _accel_from_specific_force(flight, imu, vel, th: ThrustSource, rate_hz, cuto
         f, notch_note = notch_filter(ti, f, th.rpm, zero_phase=True, band_hz=cutoff_hz)
     aliased = fs < 2.5 * cutoff_hz
     f_lp = lowpass(ti, f, cutoff_hz)
-    u_i = resample(th.t_s, th.u, ti, outside="hold")
+    u_i = resample(th.t_s, th.u, ti)
     u_lp = lowpass(ti, u_i[:, None], cutoff_hz)[:, 0]
     t0, t1 = max(ti[0], th.t_s[0]), min(ti[-1], th.t_s[-1])
     qs = find_stream(flight, "odometry", "q_wb")
@@ -312,7 +312,7 @@ def _accel_from_specific_force(flight, imu, vel, th: ThrustSource, rate_hz, cuto
         t0, t1 = max(t0, qs[1].t_s[0]), min(t1, qs[1].t_s[-1])
     t = np.arange(math.ceil(t0 * rate_hz), math.floor(t1 * rate_hz) + 1) / rate_hz
     fg = to_grid(ti, f_lp, t)
-    ug = resample(ti, u_lp, t, outside="hold")
+    ug = resample(ti, u_lp, t)
     air, air_note = in_air_mask(flight, t, 2.0 / cutoff_hz, in_air)
     if th.calibrate:
         k = calibrate_hover(th, fg[:, 2], ug, air)
@@ -336,7 +336,7 @@ def _accel_from_specific_force(flight, imu, vel, th: ThrustSource, rate_hz, cuto
     vel_g, obs = None, None
     if vel is not None and vel[1].vel_w_m_s is not None:
         vn, vs = vel
-        vel_g = resample(vs.t_s, vs.vel_w_m_s, t, outside="hold")
+        vel_g = resample(vs.t_s, vs.vel_w_m_s, t)
         qo = attitude_at(flight, vs.t_s)
         if qo is not None:
             uo = to_grid(th.t_s, th_u, vs.t_s)
@@ -380,7 +380,7 @@ def angular_targets(flight: Flight, vehicle: Vehicle, *, window_s: float = 0.04,
     gname, g = gyro
     tg = g.t_s
     w_raw = np.asarray(g.gyro_b_rad_s if g.kind == "imu" else g.rate_b_rad_s, dtype=float)
-    rpm_g = resample(rotors[0], rotors[1], tg, outside="hold")
+    rpm_g = resample(rotors[0], rotors[1], tg)
     fs = g.rate_hz
     if fs >= 4.0 * harmonics:
         band = (polyorder + 1) / (3.2 * savgol_window_s(tg, window_s, polyorder))  # the derivative's -3 dB
@@ -407,14 +407,14 @@ def angular_targets(flight: Flight, vehicle: Vehicle, *, window_s: float = 0.04,
     inputs: dict[str, np.ndarray] = {"rate_b_rad_s": w_g, "rpm": r_g}
     od = find_stream(flight, "odometry", "vel_w_m_s")
     if od is not None:
-        inputs["vel_w_m_s"] = resample(od[1].t_s, od[1].vel_w_m_s, t, outside="hold")
+        inputs["vel_w_m_s"] = resample(od[1].t_s, od[1].vel_w_m_s, t)
     if att is not None:
         inputs["q_wb"], inputs["yaw_rad"] = att[0], rot.to_euler_zyx(att[0])[:, 2]
         if "vel_w_m_s" in inputs:
             inputs["vel_b_m_s"] = rot.rotate_inverse(att[0], inputs["vel_w_m_s"])
     pos = find_stream(flight, "odometry", "pos_w_m")
     if pos is not None:
-        inputs["pos_w_m"] = resample(pos[1].t_s, pos[1].pos_w_m, t, outside="hold")
+        inputs["pos_w_m"] = resample(pos[1].t_s, pos[1].pos_w_m, t)
     corr = savgol_window_s(tg, window_s, polyorder)
     method = {"target": "angular", "equation": "thesis (5.11)", "correlation_s": corr, "frame": "body",
               "gyro": f"{gname} ({fs:.4g} Hz)", "notch": notch_note, **rotors[2],

@@ -40,7 +40,7 @@ from typing import Any
 
 from qlog._version import __version__
 from qlog.atomic import write_text_atomic
-from qlog.signal.notch import ardupilot_q
+from qlog.signal import notch as _notch
 
 NAME = "notch_params"
 TARGETS = ("px4", "ardupilot", "betaflight", "json")
@@ -221,6 +221,11 @@ def _clamp(v: float, lo: float | None, hi: float | None) -> float:
     return v
 
 
+def ardupilot_q(freq_hz: float, bw_hz: float) -> float:
+    """ArduPilot's Q from FREQ and BW (``NotchFilter::calculate_A_and_Q``); 0 if FREQ <= BW/2."""
+    return float(_notch.ardupilot_q(freq_hz, bw_hz))
+
+
 def ardupilot_bw_for_q(freq_hz: float, q: float) -> float:
     """The BW that gives ArduPilot's notch quality ``q`` at base frequency FREQ (inverse of :func:`ardupilot_q`)."""
     r = (1.0 + math.sqrt(1.0 + 4.0 * q * q)) / (2.0 * q)
@@ -288,7 +293,7 @@ def ardupilot_params(s: NotchSettings) -> tuple[dict[str, int | float], list[str
     def bank(prefix: str, mode: int, ref: float, freq: float, options: int) -> None:
         freq = round(_clamp(freq, 10.0, min(495.0, 0.48 * s.fs_hz)), 1)
         bw = round(_clamp(s.composite_notches * ardupilot_bw_for_q(freq, s.q), 5.0, 250.0), 2)
-        q_got = float(ardupilot_q(freq, bw / s.composite_notches))
+        q_got = ardupilot_q(freq, bw / s.composite_notches)
         p.update({f"{prefix}_ENABLE": 1, f"{prefix}_MODE": mode, f"{prefix}_REF": ref, f"{prefix}_FREQ": freq,
                   f"{prefix}_BW": bw, f"{prefix}_ATT": att, f"{prefix}_HMNCS": hmncs, f"{prefix}_OPTS": options,
                   f"{prefix}_FM_RAT": 1.0})
@@ -346,7 +351,7 @@ def notch_table(s: NotchSettings) -> list[dict[str, Any]]:
     px4, _ = px4_params(s) if s.mode != "static" else ({}, [])
     ap, _ = ardupilot_params(s)
     bw_ap = ap.get("INS_HNTCH_BW", 0.0) / s.composite_notches
-    q_ap = float(ardupilot_q(ap.get("INS_HNTCH_FREQ", 1.0), bw_ap)) if bw_ap else None
+    q_ap = ardupilot_q(ap.get("INS_HNTCH_FREQ", 1.0), bw_ap) if bw_ap else None
     rows = []
     for k in range(1, s.harmonics + 1):
         f = k * f1

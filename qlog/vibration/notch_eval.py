@@ -31,8 +31,6 @@ from qlog.signal.harmonics import fold_frequency
 from qlog.signal.notch import bank_metrics, design_comparison, design_notch
 from qlog.signal.notch_bands import BandPower, complementary_table, notch_centres
 from qlog.signal.notch_kernel import notch_cascade, rpm_to_notch_freqs, smooth_rpm
-from qlog.timebase import estimate_rate
-from qlog.units import rpm_to_hz
 from qlog.vibration.notch_replay import (
     FIRMWARES,
     detect_stale,
@@ -191,7 +189,7 @@ def notch_analysis(
             cols.append(a[sel])
             axes += list(names)
     raw = np.concatenate(cols, axis=1)
-    fs = estimate_rate(t)
+    fs = float(1.0 / np.median(np.diff(t)))
     jitter = float(np.std(np.diff(t)) * fs)
     notes: list[str] = []
     if jitter > 0.05:
@@ -209,7 +207,7 @@ def notch_analysis(
     f_dyn = notch_centres(line_hz, fs, fold_aliased, fmin_fold)
     spinning = rpm > 0
     mean_rpm = float(rpm[spinning].mean()) if spinning.any() else 0.0
-    f_static_line = rpm_to_hz(mean_rpm) * np.arange(1, harmonics + 1)
+    f_static_line = mean_rpm / 60.0 * np.arange(1, harmonics + 1)
     f_static = notch_centres(f_static_line, fs, fold_aliased, fmin_fold)
 
     filtered: dict[str, np.ndarray] = {}
@@ -220,7 +218,7 @@ def notch_analysis(
         filtered["dynamic"] = notch_cascade(x, f_dyn, fs, q, formula) + offset
         if aliased_any and fold_aliased:
             filtered["dynamic_unfolded"] = notch_cascade(x, line_hz, fs, q, formula) + offset
-    f1_median = float(rpm_to_hz(np.median(rpm[spinning]))) if spinning.any() else 0.0
+    f1_median = float(np.median(rpm[spinning])) / 60.0 if spinning.any() else 0.0
     fw_info = {}
     if firmware and f1_median <= 0:
         notes.append("no motor spins in the window: firmware replays skipped")
@@ -329,5 +327,5 @@ def _phase_table(med_rpm: np.ndarray, mean_rpm: float, fs: float, q: float, harm
         return bank_metrics(sos, fs, control_freqs_hz)
 
     k = np.arange(1, harmonics + 1)
-    dyn = (rpm_to_hz(med_rpm)[:, None] * k).ravel()
-    return {"static": bank(rpm_to_hz(mean_rpm) * k), "dynamic_at_median_rpm": bank(dyn)}
+    dyn = (np.asarray(med_rpm)[:, None] / 60.0 * k).ravel()
+    return {"static": bank(mean_rpm / 60.0 * k), "dynamic_at_median_rpm": bank(dyn)}
