@@ -4,19 +4,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from qlog import rotations as rot
+from qlog.clock import overlap, resample_stream, shift_flight, shift_stream
 from qlog.flight import Flight, FlightMeta, Imu, Odometry
-from qlog.timebase import (
-    contiguous_runs,
-    estimate_rate,
-    map_time,
-    overlap,
-    resample,
-    resample_stream,
-    shift_flight,
-    shift_stream,
-    uniform_grid,
-    unmap_time,
-)
+from qlog.timebase import contiguous_runs, estimate_rate, map_time, resample, uniform_grid, unmap_time
 
 
 def test_estimate_rate_is_the_median_rate():
@@ -91,3 +81,11 @@ def test_shift_stream_and_flight():
     assert shift_stream(imu, -1.0).t_s[0] == -1.0
     with pytest.raises(ValueError):
         shift_stream(imu, 0.0, -1.0)
+
+
+# moved from tests/signal/test_smoothing.py: one resample, the end value held outside the span
+def test_resample_hold_linear_and_clamped():
+    t = np.array([0.0, 1.0, 2.0])
+    x = np.array([[0.0, 1.0], [2.0, 3.0], [4.0, 5.0]])
+    out = resample(t, x, np.array([-1.0, 0.5, 1.5, 3.0]), outside="hold")
+    assert np.allclose(out, [[0, 1], [1, 2], [3, 4], [4, 5]])

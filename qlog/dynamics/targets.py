@@ -20,8 +20,8 @@ normalised thrust setpoint scaled by a hover-thrust calibration ``u = k thrust_n
 Derivatives are noncausal (thesis 6.8): Savitzky-Golay (default) or an RTS smoother. The
 nominal term is smoothed by the same Savitzky-Golay window so both sides of the subtraction
 have the same bandwidth. The gyro (and a fast accelerometer) first pass a zero-phase
-rotor-harmonic notch cascade (:mod:`qlog.signal.notch_kernel`, forward then backward), or a
-zero-phase low-pass when that kernel is not importable.
+rotor-harmonic notch cascade (:mod:`qlog.measure.notch`, forward then backward, aliased lines
+at their folded frequency), the one ``qlog gap`` uses.
 
 Samples: inside the flight's take-off..landing segments, trimmed 2 s at each end (land detectors
 call take-off while the rotors spool up on the ground) and without samples whose thrust is below
@@ -50,6 +50,7 @@ from qlog.dynamics.target_sources import (
     lowpass,
     missing_data,
     notch_filter,
+    resample,
     rotor_rpm,
     savgol_window_s,
     thrust_floor,
@@ -60,7 +61,7 @@ from qlog.dynamics.target_sources import (
 from qlog.errors import MissingDataError
 from qlog.flight import Flight, Imu, Odometry, Stream
 from qlog.models import FeatureSpec, build_inputs
-from qlog.signal.smoothing import resample, rts_smooth, savgol_derivative
+from qlog.signal.smoothing import rts_smooth, savgol_derivative
 from qlog.units import GRAVITY_W_M_S2
 from qlog.vehicle import Vehicle
 
@@ -310,7 +311,7 @@ def _accel_from_specific_force(flight, imu, vel, th: ThrustSource, rate_hz, cuto
     fs = s.rate_hz
     notch_note = "none"
     if th.rpm is not None and fs >= 200.0:
-        f, notch_note = notch_filter(ti, f, th.rpm, zero_phase=True)
+        f, notch_note = notch_filter(ti, f, th.rpm, zero_phase=True, band_hz=cutoff_hz)
     aliased = fs < 2.5 * cutoff_hz
     f_lp = lowpass(ti, f, cutoff_hz)
     u_i = resample(th.t_s, th.u, ti)
@@ -396,8 +397,11 @@ def angular_targets(flight: Flight, vehicle: Vehicle | None, *, window_s: float 
     rpm_g = resample(rotors[0], rotors[1], tg)
     fs = g.rate_hz
     if fs >= 4.0 * harmonics:
-        w_f, notch_note = notch_filter(tg, w_raw, (rotors[0], rotors[1]), True, harmonics, notch_q)
-        w_c, _ = notch_filter(tg, w_raw, (rotors[0], rotors[1]), False, harmonics, notch_q)
+        band = (polyorder + 1) / (3.2 * savgol_window_s(tg, window_s, polyorder))  # the derivative's -3 dB
+        # split at the band, not twice it: no sharp low-pass follows to remove what leaks below the split
+        w_f, notch_note = notch_filter(tg, w_raw, (rotors[0], rotors[1]), True, harmonics, notch_q, band_hz=band,
+                                       split_hz=band)
+        w_c, _ = notch_filter(tg, w_raw, (rotors[0], rotors[1]), False, harmonics, notch_q, band_hz=band)
     else:
         w_f = w_c = w_raw
         notch_note = f"none (gyro at {fs:.3g} Hz)"
