@@ -4,6 +4,11 @@ Every stream has ``t_s`` (float64 seconds since the integer ``meta.t0_ns``)
 and arrays whose first axis is time. Invariants are checked once, when a
 stream is built: shapes, finite values, strictly increasing time. Field and
 column names come from ``schemas/flight.schema.json``.
+
+A pipeline asks a flight for the streams it needs: ``flight.imu`` (an :class:`Imu`),
+``flight.motors`` ... or ``flight.require(name, *fields)`` raise a
+:class:`~qlog.errors.MissingDataError` that says what the flight has; ``flight.has(name)`` and
+``flight.get(name)`` (None when absent) are for streams a pipeline can do without.
 """
 
 from __future__ import annotations
@@ -11,11 +16,11 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal, Self, overload
 
 import numpy as np
 
-from qlog.errors import Issue
+from qlog.errors import Issue, MissingDataError
 from qlog.schema import field_columns, flight_schema
 
 _WIDTH = {"gyro_b_rad_s": 3, "accel_b_m_s2": 3, "pos_w_m": 3, "vel_w_m_s": 3, "q_wb": 4,
@@ -93,18 +98,18 @@ class Stream:
         """The present array fields by name (``t_s`` excluded)."""
         return {n: getattr(self, n) for n in self.field_names() if getattr(self, n) is not None}
 
-    def take(self, index: np.ndarray | slice) -> Stream:
+    def take(self, index: np.ndarray | slice) -> Self:
         """A new stream of the selected samples (index must keep time increasing)."""
         kw = {n: (None if a is None else a[index]) for n, a in
               ((n, getattr(self, n)) for n in self.field_names())}
         return type(self)(self.t_s[index], attrs=self.attrs, **kw)
 
-    def window(self, t0_s: float, t1_s: float) -> Stream:
+    def window(self, t0_s: float, t1_s: float) -> Self:
         """Samples with t0_s <= t < t1_s."""
         i0, i1 = np.searchsorted(self.t_s, [t0_s, t1_s], side="left")
         return self.take(slice(int(i0), int(i1)))
 
-    def shifted(self, dt_s: float) -> Stream:
+    def shifted(self, dt_s: float) -> Self:
         """The same samples with ``dt_s`` added to every stamp."""
         return dataclasses.replace(self, t_s=self.t_s + dt_s)
 
@@ -117,9 +122,10 @@ class Stream:
                 out[col] = a if a.ndim == 1 else a[:, j]
         return out
 
-    def to_frame(self):
+    def to_frame(self) -> Any:
         """pandas DataFrame of :meth:`columns`, indexed by row."""
-        import pandas as pd
+        # pandas ships its types separately (pandas-stubs), which qlog does not depend on
+        import pandas as pd  # type: ignore[import-untyped]
 
         return pd.DataFrame(self.columns())
 
@@ -147,7 +153,7 @@ class Motors(Stream):
     @property
     def n_rotors(self) -> int:
         a = self.rpm if self.rpm is not None else self.command_norm
-        return int(a.shape[1])
+        return 0 if a is None else int(a.shape[1])  # a stream holds at least one of them
 
 
 @dataclass(frozen=True)
@@ -266,9 +272,18 @@ class FlightMeta:
     segments: tuple[tuple[float, float], ...] = ()
 
 
+Primary = Literal["imu", "motors", "odometry", "thrust", "battery", "reference"]
+"""The plain stream names, one per kind: what ``flight.imu``, ``flight.motors`` ... return."""
+
+
 @dataclass(frozen=True)
 class Flight:
-    """One flight: metadata plus named streams (``imu``, ``motors``, ``odometry``, ...)."""
+    """One flight: metadata plus named streams (``imu``, ``motors``, ``odometry``, ...).
+
+    ``streams[name]`` is always of the class of its kind (:func:`kind_of`): ``imu_raw`` holds an
+    :class:`Imu`. The accessors ``imu``, ``motors``, ``odometry``, ``thrust``, ``battery`` and
+    ``reference`` return the plain-named stream or raise :class:`~qlog.errors.MissingDataError`.
+    """
 
     meta: FlightMeta
     streams: Mapping[str, Stream]
@@ -277,19 +292,106 @@ class Flight:
         for name, s in self.streams.items():
             if not isinstance(s, Stream):
                 raise TypeError(f"stream {name!r} is {type(s).__name__}, not a Stream")
-            if kind_of(name) != s.kind:
+            if kind_of(name) != s.kind or not isinstance(s, STREAM_TYPES[s.kind]):
                 raise ValueError(f"stream {name!r} holds a {s.kind} stream")
         object.__setattr__(self, "streams", dict(self.streams))
 
+    def has(self, name: str, *fields: str) -> bool:
+        """Whether the flight has stream ``name`` with every field in ``fields`` present."""
+        s = self.streams.get(name)
+        return s is not None and all(getattr(s, f, None) is not None for f in fields)
+
+    @overload
+    def get(self, name: Literal["imu"]) -> Imu | None: ...
+    @overload
+    def get(self, name: Literal["motors"]) -> Motors | None: ...
+    @overload
+    def get(self, name: Literal["odometry"]) -> Odometry | None: ...
+    @overload
+    def get(self, name: Literal["thrust"]) -> Thrust | None: ...
+    @overload
+    def get(self, name: Literal["battery"]) -> Battery | None: ...
+    @overload
+    def get(self, name: Literal["reference"]) -> Reference | None: ...
+    @overload
+    def get(self, name: str) -> Stream | None: ...
+
     def get(self, name: str) -> Stream | None:
+        """The stream ``name``, or None when the flight has none (typed by kind for the plain names)."""
         return self.streams.get(name)
 
-    imu = property(lambda self: self.streams.get("imu"), doc="Primary IMU stream or None.")
-    motors = property(lambda self: self.streams.get("motors"), doc="Motors stream or None.")
-    odometry = property(lambda self: self.streams.get("odometry"), doc="Odometry stream or None.")
-    thrust = property(lambda self: self.streams.get("thrust"), doc="Thrust stream or None.")
-    battery = property(lambda self: self.streams.get("battery"), doc="Battery stream or None.")
-    reference = property(lambda self: self.streams.get("reference"), doc="Reference stream or None.")
+    @overload
+    def require(self, name: Literal["imu"], *fields: str) -> Imu: ...
+    @overload
+    def require(self, name: Literal["motors"], *fields: str) -> Motors: ...
+    @overload
+    def require(self, name: Literal["odometry"], *fields: str) -> Odometry: ...
+    @overload
+    def require(self, name: Literal["thrust"], *fields: str) -> Thrust: ...
+    @overload
+    def require(self, name: Literal["battery"], *fields: str) -> Battery: ...
+    @overload
+    def require(self, name: Literal["reference"], *fields: str) -> Reference: ...
+    @overload
+    def require(self, name: str, *fields: str) -> Stream: ...
+
+    def require(self, name: str, *fields: str) -> Stream:
+        """The stream ``name`` with every field in ``fields`` present.
+
+        Raises
+        ------
+        MissingDataError
+            The stream or a field is missing. The message lists the flight's streams and, for logs
+            with topics (ROS bags, MCAP), every topic with its message type, and how to map one.
+        """
+        s = self.streams.get(name)
+        missing = [f for f in fields if s is not None and getattr(s, f, None) is None]
+        if s is not None and not missing:
+            return s
+        raise MissingDataError(self._missing(name, s, missing))
+
+    def _missing(self, name: str, s: Stream | None, fields: list[str]) -> str:
+        what = f"stream {name!r}" if s is None else f"{name}.{', '.join(fields)}"
+        have = ", ".join(f"{k} ({len(v)} samples)" for k, v in self.streams.items()) or "no streams"
+        msg = f"{self.meta.name or 'flight'}: needs {what}; it has {have}"
+        topics = dict(self.meta.params.get("topics") or {})
+        if topics:
+            listed = ", ".join(f"{t} ({m})" for t, m in sorted(topics.items()))
+            msg += f"; the log's topics: {listed}; map a topic to the stream (mapping {name}=TOPIC)"
+        why = (self.meta.report.get("unavailable") or {}).get(name)
+        if why:
+            msg += f" ({why})"
+        return msg
+
+    @property
+    def imu(self) -> Imu:
+        """The primary IMU stream; MissingDataError without one (``get("imu")`` may be None)."""
+        return self.require("imu")
+
+    @property
+    def motors(self) -> Motors:
+        """The motors stream; MissingDataError without one (``get("motors")`` may be None)."""
+        return self.require("motors")
+
+    @property
+    def odometry(self) -> Odometry:
+        """The odometry stream; MissingDataError without one (``get("odometry")`` may be None)."""
+        return self.require("odometry")
+
+    @property
+    def thrust(self) -> Thrust:
+        """The thrust stream; MissingDataError without one (``get("thrust")`` may be None)."""
+        return self.require("thrust")
+
+    @property
+    def battery(self) -> Battery:
+        """The battery stream; MissingDataError without one (``get("battery")`` may be None)."""
+        return self.require("battery")
+
+    @property
+    def reference(self) -> Reference:
+        """The reference stream; MissingDataError without one (``get("reference")`` may be None)."""
+        return self.require("reference")
 
     @property
     def t_range_s(self) -> tuple[float, float]:
@@ -325,6 +427,6 @@ class Flight:
         new = {k: s.window(t0_s, t1_s) for k, s in self.streams.items()}
         return Flight(self.meta, {k: s for k, s in new.items() if len(s)})
 
-    def to_frame(self, name: str):
+    def to_frame(self, name: str) -> Any:
         """pandas DataFrame of one stream."""
         return self.streams[name].to_frame()

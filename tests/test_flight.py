@@ -3,6 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from qlog.errors import MissingDataError
 from qlog.flight import Flight, FlightMeta, Imu, Motors, Odometry, kind_of
 
 
@@ -40,13 +41,43 @@ def test_odometry_quaternion_canonical():
 
 def test_flight_names_and_window():
     f = Flight(FlightMeta(), {"imu": make_imu(), "imu_2": make_imu(5, 0.0005)})
-    assert f.imu is f.streams["imu"] and f.motors is None
+    assert f.imu is f.streams["imu"] and f.get("motors") is None and not f.has("motors")
     w = f.window(0.002, 0.004)
     np.testing.assert_allclose(w.imu.t_s, [0.002, 0.003])
     assert kind_of("imu_filtered") == "imu"
     with pytest.raises(ValueError):
         Flight(FlightMeta(), {"motors": make_imu()})
     assert list(f.to_frame("imu").columns) == ["t", "gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"]
+
+
+def test_typed_accessors_raise_naming_what_the_flight_has():
+    f = Flight(FlightMeta(name="bench"), {"imu": make_imu(), "imu_2": make_imu(5, 0.0005)})
+    assert isinstance(f.imu, Imu) and f.get("imu") is f.imu and f.require("imu_2") is f.streams["imu_2"]
+    for name in ("motors", "odometry", "thrust", "battery", "reference"):
+        assert not f.has(name) and f.get(name) is None
+        with pytest.raises(MissingDataError, match=f"bench: needs stream '{name}'; it has imu \\(10 samples\\), "
+                                                   r"imu_2 \(5 samples\)$"):
+            getattr(f, name)
+    assert f.has("imu", "gyro_b_rad_s", "accel_b_m_s2")
+    only_gyro = f.with_streams(imu=Imu(np.arange(3.0), gyro_b_rad_s=np.zeros((3, 3))))
+    assert not only_gyro.has("imu", "accel_b_m_s2")
+    with pytest.raises(MissingDataError, match=r"needs imu\.accel_b_m_s2"):
+        only_gyro.require("imu", "accel_b_m_s2")
+
+
+def test_missing_stream_message_speaks_of_the_mapping_not_a_cli_flag():
+    meta = FlightMeta(name="bag", params={"topics": {"/esc": "std_msgs/msg/Float32MultiArray"}},
+                      report={"unavailable": {"motors": "no converter for /esc"}})
+    with pytest.raises(MissingDataError) as e:
+        Flight(meta, {"imu": make_imu()}).motors
+    msg = str(e.value)
+    assert "/esc (std_msgs/msg/Float32MultiArray)" in msg and "mapping motors=TOPIC" in msg
+    assert "--" not in msg and msg.endswith("(no converter for /esc)")
+
+
+def test_a_stream_is_of_its_names_class():
+    with pytest.raises(ValueError, match="holds a imu stream"):
+        Flight(FlightMeta(), {"odometry_2": make_imu()})
 
 
 @settings(max_examples=50, deadline=None)

@@ -128,7 +128,7 @@ def run_demo(output: str | Path, samples: str | Path | None = None,
         hidden = ", ".join(s["truth"].get("effects", {})) or "nothing"
         st.add(f"import {s['name']}", f"{d['format']} {d['status']}, {d['duration_s']:.1f} s: {rates}; "
                f"{len(d['issues'])} issue(s); hides {hidden}", [out / f"{s['name']}.qlog"])
-    with_rotors = [n for n, (_, f) in flights.items() if f.motors is not None and f.imu is not None]
+    with_rotors = [n for n, (_, f) in flights.items() if f.has("motors") and f.has("imu")]
     first = max(with_rotors, key=lambda n: flights[n][1].imu.rate_hz, default=None)
     if first is not None:
         s, flight = flights[first]
@@ -137,7 +137,7 @@ def run_demo(output: str | Path, samples: str | Path | None = None,
                f"open it with: rerun {rrd}", [rrd])
         _vibration(st, first, flight, rrd)
     for name, (s, flight) in flights.items():
-        if flight.odometry is not None and flight.motors is not None and s["vehicle"] is not None:
+        if flight.has("odometry") and flight.has("motors") and s["vehicle"] is not None:
             _fit(st, name, flight, s["vehicle"], rrd)
     real = find_real(REAL_DEMO_LOG)
     if real is not None:

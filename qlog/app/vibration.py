@@ -32,8 +32,8 @@ def with_rotor_speeds(flight: Flight) -> Flight:
     """
     if any(s.kind == "motors" and getattr(s, "rpm", None) is not None for s in flight.streams.values()):
         return flight
-    m = flight.motors
-    if m is None or m.command_norm is None or flight.imu is None:
+    m = flight.get("motors")
+    if m is None or m.command_norm is None or not flight.has("imu"):
         return flight
     from qlog.vibration.rotor_estimate import estimate_rotor_frequencies, with_estimated_motors
     return with_estimated_motors(flight, estimate_rotor_frequencies(flight))

@@ -160,7 +160,7 @@ def _n_rotors(flights: Sequence[Flight], vehicle: Vehicle | None) -> int:
     if vehicle is not None:
         return vehicle.n_rotors
     for f in flights:
-        m = f.motors
+        m = f.get("motors")
         if m is not None and m.rpm is not None:
             return int(m.rpm.shape[1])
     return 4

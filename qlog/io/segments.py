@@ -134,7 +134,7 @@ def _levels(x: np.ndarray, normalised: bool) -> np.ndarray | None:
 
 
 def _motor_signal(flight: Flight) -> tuple[np.ndarray, np.ndarray, str] | None:
-    m, th = flight.motors, flight.thrust
+    m, th = flight.get("motors"), flight.get("thrust")
     if m is not None:
         rpm = m.rpm is not None
         x = np.mean(m.rpm if rpm else m.command_norm, axis=1)
@@ -154,7 +154,7 @@ def _motor_signal(flight: Flight) -> tuple[np.ndarray, np.ndarray, str] | None:
 
 
 def _confirm_motion(flight: Flight, runs: list[tuple[float, float]], issues: list[Issue]) -> list[tuple[float, float]]:
-    o = flight.odometry
+    o = flight.get("odometry")
     if o is None or o.pos_w_m is None or len(o) < 3:
         return runs
     kept = []
@@ -176,7 +176,7 @@ def _confirm_motion(flight: Flight, runs: list[tuple[float, float]], issues: lis
 
 
 def _motion_signal(flight: Flight) -> tuple[np.ndarray, np.ndarray, str] | None:
-    o = flight.odometry
+    o = flight.get("odometry")
     if o is None or o.pos_w_m is None or len(o) < 3:
         return None
     z = o.pos_w_m[:, 2]
@@ -190,7 +190,7 @@ def _motion_signal(flight: Flight) -> tuple[np.ndarray, np.ndarray, str] | None:
 
 
 def _vibration_signal(flight: Flight) -> tuple[np.ndarray, np.ndarray, str] | None:
-    imu = flight.imu
+    imu = flight.get("imu")
     if imu is None or imu.accel_b_m_s2 is None or len(imu) < 10 or imu.rate_hz < 100:
         return None
     d = np.linalg.norm(np.diff(imu.accel_b_m_s2, axis=0), axis=1)

@@ -114,7 +114,7 @@ def _log_notch_imu(rec: Recording, flight: Flight, notch: Imu | Mapping[str, np.
     arrays = notch.arrays() if isinstance(notch, Imu) else dict(notch)
     t_s = notch.t_s if isinstance(notch, Imu) else arrays.pop("t_s", None)
     if t_s is None:
-        if flight.imu is None:
+        if not flight.has("imu"):
             raise ValueError("notch arrays without t_s need the flight's imu stream for their stamps")
         t_s = flight.imu.t_s
     for fname in ("gyro_b_rad_s", "accel_b_m_s2"):
@@ -146,7 +146,7 @@ def _rotor_geometry(vehicle: Vehicle | None, n_rotors: int) -> np.ndarray:
 
 def _log_scene(rec: Recording, flight: Flight, vehicle: Vehicle | None, world: str, rate_hz: float) -> None:
     rec.log_static(world, rr.ViewCoordinates.RIGHT_HAND_Z_UP)
-    odom, motors, ref = flight.odometry, flight.motors, flight.reference
+    odom, motors, ref = flight.get("odometry"), flight.get("motors"), flight.get("reference")
     if odom is not None and odom.pos_w_m is not None:
         rec.log_static(f"{world}/path", rr.LineStrips3D([odom.pos_w_m], colors=[[200, 200, 200]], radii=[0.004]))
     if ref is not None and ref.pos_w_m is not None:
@@ -202,7 +202,7 @@ def _min_spacing(rotor_pos: np.ndarray, default: float) -> float:
 
 def _log_thrust(rec: Recording, flight: Flight, vehicle: Vehicle | None, path: str, rate_hz: float,
                 hover_length_m: float) -> None:
-    motors, thrust = flight.motors, flight.thrust
+    motors, thrust = flight.get("motors"), flight.get("thrust")
     if vehicle is not None and motors is not None and motors.rpm is not None and motors.n_rotors == vehicle.n_rotors:
         idx = decimate_index(motors.t_s, rate_hz)
         t_s, thrust_n = motors.t_s[idx], thrust_torque(vehicle, motors.rpm[idx])[0]

@@ -309,7 +309,7 @@ def test_require_stream_lists_topics_and_types() -> None:
         require_stream(f, "motors")
     msg = str(e.value)
     assert "/esc (std_msgs/msg/Float32MultiArray)" in msg and "/imu (sensor_msgs/msg/Imu)" in msg
-    assert "--map motors=TOPIC" in msg
+    assert "mapping motors=TOPIC" in msg
     with pytest.raises(MissingDataError, match="imu.accel_b_m_s2"):
         require_stream(f, "imu", fields=("accel_b_m_s2",))
 

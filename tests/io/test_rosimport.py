@@ -123,7 +123,7 @@ def test_missing_stream_error_lists_topics(tmp_path: Path, fmt: str) -> None:
     assert "motors" in f.meta.report["unavailable"]
     with pytest.raises(MissingDataError) as e:
         require_stream(f, "motors")
-    assert "/imu (sensor_msgs/msg/Imu)" in str(e.value) and "--map motors=TOPIC" in str(e.value)
+    assert "/imu (sensor_msgs/msg/Imu)" in str(e.value) and "mapping motors=TOPIC" in str(e.value)
 
 
 def test_file_without_mappable_topics_is_an_error_listing_them(tmp_path: Path) -> None:

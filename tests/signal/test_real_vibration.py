@@ -110,8 +110,8 @@ def test_bf420_replay_of_the_onboard_filters_on_the_pre_filter_gyro(bf420):
     flight, _, out = bf420
     params, raw, onboard = flight.meta.params, flight.imu, flight.get("imu_filtered")
     assert params["rpm_filter"] == {"harmonics": 3, "q": 800, "min_hz": 100, "lpf_hz": 150}
-    full = replay_betaflight_gyro(params, raw, onboard, out.motors, flight.thrust, dyn_notch="spectrum")
-    no_rpm = replay_betaflight_gyro(params, raw, onboard, None, flight.thrust, dyn_notch="spectrum")
+    full = replay_betaflight_gyro(params, raw, onboard, out.motors, flight.get("thrust"), dyn_notch="spectrum")
+    no_rpm = replay_betaflight_gyro(params, raw, onboard, None, flight.get("thrust"), dyn_notch="spectrum")
     assert full["loop_hz"] == pytest.approx(8000.0) and full["upsample"] == 8
     applied = {s["stage"]: s["applied"] for s in full["stages"]}
     assert applied == {"rpm_filter": True, "static_notch_1": False, "static_notch_2": False,

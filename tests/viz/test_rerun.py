@@ -322,7 +322,7 @@ def test_view_flight_on_each_sample_log(sim, tmp_path_factory):
         rrd = Rrd(out)
         assert summary["path"] == str(out) and summary["bytes"] == out.stat().st_size, log
         assert rrd.rows["flight/imu/gyro_b_rad_s"] == len(flight.imu), log
-        if flight.motors is not None:
+        if flight.has("motors"):
             assert rrd.rows["flight/motors/rpm"] == len(flight.motors), log
             assert rrd.rows["flight/world/vehicle/rotors"] > 0, log
         assert rrd.blueprints and "3D" in rrd.blueprint_values("ViewBlueprint:class_identifier"), log

@@ -87,7 +87,7 @@ def _topics(flight: Flight, t0_us: int, fifo_samples: int,
         return t0_us + np.round(s.t_s * 1e6).astype(np.int64)
 
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    imu = flight.imu
+    imu = flight.get("imu")
     if imu is not None:
         t = us(imu)
         cols = {"timestamp": t, "accelerometer_timestamp_relative": accel_relative_us}
@@ -126,7 +126,7 @@ def _topics(flight: Flight, t0_us: int, fifo_samples: int,
         if o.rate_b_rad_s is not None:
             cols = {"timestamp": t, "timestamp_sample": t, **_vec_cols("xyz", rot.frd_to_flu(o.rate_b_rad_s))}
             out["vehicle_angular_velocity" + suffix] = (t, _rows("vehicle_angular_velocity", cols, len(t)))
-    m = flight.motors
+    m = flight.get("motors")
     if m is not None:
         t = us(m)
         if m.rpm is not None:
@@ -142,12 +142,12 @@ def _topics(flight: Flight, t0_us: int, fifo_samples: int,
             c[:, : m.command_norm.shape[1]] = m.command_norm
             out["actuator_motors"] = (t, _rows("actuator_motors", {"timestamp": t, "timestamp_sample": t,
                                                                    **_vec_cols("control", c)}, len(t)))
-    th = flight.thrust
+    th = flight.get("thrust")
     if th is not None and th.thrust_norm is not None:
         t = us(th)
         cols = {"timestamp": t, "timestamp_sample": t, "xyz[2]": -th.thrust_norm}
         out["vehicle_thrust_setpoint"] = (t, _rows("vehicle_thrust_setpoint", cols, len(t)))
-    b = flight.battery
+    b = flight.get("battery")
     if b is not None:
         t = us(b)
         cols = {"timestamp": t, "voltage_v": b.voltage_v if b.voltage_v is not None else 0.0,

@@ -35,12 +35,12 @@ def _topics(flight: Flight, topics: Mapping[str, str | None] | None) -> dict[str
     """Stream name -> topic for the streams to write (kinds imu, odometry, motors, plus "pose")."""
     out = dict(DEFAULT_TOPICS)
     out.update(topics or {})
-    m = flight.motors
+    m = flight.get("motors")
     if out.get("motors") is None and m is not None:
         out["motors"] = "/command/motor_speed" if m.attrs.get("rpm_source") == "commanded" else "/motor_speed"
     def writable(name: str) -> bool:
         if name == "pose":
-            return flight.odometry is not None
+            return flight.has("odometry")
         return name in flight.streams and kind_of(name) in ("imu", "odometry", "motors")
 
     return {name: topic for name, topic in out.items() if topic and writable(name)}
