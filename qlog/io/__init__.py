@@ -23,6 +23,7 @@ from typing import Any
 
 from qlog.errors import FormatError, QlogError, UnknownFormatError
 from qlog.flight import Flight
+from qlog.io.segments import select_segment, with_segments
 from qlog.vehicle import Vehicle, load_vehicle
 
 FORMATS: dict[str, str] = {
@@ -44,7 +45,7 @@ class ImportOptions:
 
     vehicle : the vehicle model (gives IMU scales for raw-LSB formats)
     gyro_scale, accel_scale : override the vehicle's [imu] scales (rad/s, m/s^2 per LSB)
-    mapping : stream name -> topic/field override (``--map imu=/topic``)
+    mapping : stream name -> topic/field override (``{"imu": "/topic"}``)
     """
 
     vehicle: Vehicle | None = None
@@ -72,10 +73,7 @@ def detect(path: str | Path) -> str:
     p = Path(path)
     check_source(p)
     for name in FORMATS:
-        try:
-            mod = format_module(name)
-        except ImportError:
-            continue
+        mod = format_module(name)
         try:
             found = mod.detect(p)
         except (OSError, ValueError):  # detection is best effort: unreadable as this format
@@ -168,9 +166,5 @@ def load(path: str | Path, vehicle: str | Path | Vehicle | None = None, gyro_sca
     flight = format_module(name).read(p, opts)
     if veh is not None and flight.meta.vehicle is None:
         flight = flight.with_meta(vehicle=veh.source or None)
-    try:
-        from qlog.io.segments import select_segment, with_segments
-    except ImportError:  # segment detection not available in this build
-        return flight
     flight = with_segments(flight)
     return flight if segment is None else select_segment(flight, segment)

@@ -5,10 +5,10 @@ import json
 from functools import cache
 
 import numpy as np
-import pytest
 
 import qlog
 from qlog.gap import run_gap
+from qlog.io.ros.writers import write_mcap
 from qlog.sim import simulate
 from qlog.vehicle import load_vehicle
 
@@ -29,7 +29,7 @@ def names(rep):
 def test_sd_log_rotational_channel_and_accelerometer(tmp_path):
     sim("rot").save(tmp_path, "sdlog")
     flight = qlog.load(tmp_path / "flight.bin", vehicle=tmp_path / "vehicle.toml")
-    assert flight.odometry is None
+    assert not flight.has("odometry")
     rep = run_gap(flight, tmp_path / "vehicle.toml", out_dir=tmp_path / "out")
     assert names(rep) == ["imu_offset", "torque_bias"], rep.summary_lines()
     d = rep.to_dict()
@@ -79,15 +79,11 @@ def test_saved_flight_json_shape_fitted_vehicle_and_pngs(tmp_path):
 
 
 def test_mcap_with_odometry(tmp_path):
-    ros_writers = pytest.importorskip("qlog.io.ros.writers")
-    if not hasattr(ros_writers, "write_mcap"):
-        pytest.skip("qlog.io.ros.writers.write_mcap not available")
     res = sim("drag")
     path = tmp_path / "flight.mcap"
-    ros_writers.write_mcap(res.flight, path)
+    write_mcap(res.flight, path)
     flight = qlog.load(path)
-    if flight.odometry is None or flight.motors is None:
-        pytest.skip("this MCAP importer does not map odometry and motors")
+    assert flight.has("odometry") and flight.has("motors"), f"the MCAP importer lost streams: {sorted(flight.streams)}"
     rep = run_gap(flight, res.vehicle)
     assert names(rep) == ["linear_drag"], rep.summary_lines()
     assert np.allclose(rep.effects[0].parameters["d"], DRAG["linear_drag"]["d"], rtol=0.2, atol=0.03)

@@ -18,6 +18,7 @@ from qlog.io import ImportOptions, detect, load
 from qlog.io.px4 import ulog as ulog_io
 from qlog.io.px4.writer import write_ulog
 from qlog.io.store import load_flight, save_flight
+from qlog.sim import simulate
 
 T0_NS = 5_000_000_000_000  # 5000 s since boot
 
@@ -157,8 +158,7 @@ def test_store_round_trip_of_imported_flight(written, tmp_path):
 
 
 def test_simulated_flight_round_trip(tmp_path):
-    sim = pytest.importorskip("qlog.sim")
-    res = sim.simulate("figure8", duration_s=6.0, seed=1, imu_rate_hz=500, odom_rate_hz=50)
+    res = simulate("figure8", duration_s=6.0, seed=1, imu_rate_hz=500, odom_rate_hz=50)
     truth = res.flight
     f = load(write_ulog(tmp_path / "sim.ulg", truth))
     np.testing.assert_allclose(f.imu.gyro_b_rad_s, truth.imu.gyro_b_rad_s, rtol=1e-6, atol=1e-6)

@@ -327,8 +327,6 @@ def test_save_flight_round_trips(tmp_path, fig8):
 
 
 def test_save_sdlog(tmp_path):
-    """Needs qlog.io.sdlog.reader.write_sdlog (another module); skipped until it exists."""
-    pytest.importorskip("qlog.io.sdlog.reader")
     import qlog
 
     res = simulate("hover", duration_s=2.0, seed=0)
