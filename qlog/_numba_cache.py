@@ -81,7 +81,8 @@ def configure() -> bool:
             os.environ["NUMBA_CACHE_DIR"] = str(folder)
             config = sys.modules.get("numba.core.config")
             if config is not None:  # numba was imported first: its config already read the environment
-                config.CACHE_DIR = str(folder)
+                # CACHE_DIR is set by numba's environment reader, so its module has no declared attribute
+                setattr(config, "CACHE_DIR", str(folder))
     return _caching
 
 
@@ -96,12 +97,16 @@ def silence_numba_warnings() -> None:
     warnings.filterwarnings("ignore", category=NumbaWarning)
 
 
-def njit(*args: Any, cache: bool = False, **kwargs: Any) -> Callable[..., Any]:
+def njit(func: Callable[..., Any] | None = None, /, *, cache: bool = False, **options: Any) -> Callable[..., Any]:
     """``numba.njit`` that caches only when :func:`configure` found a writable folder.
 
-    Used like numba's: ``@njit``, ``@njit(cache=True)`` or ``njit(cache=True, nogil=True)(f)``.
+    Used like numba's: ``@njit``, ``@njit(cache=True)`` or ``njit(cache=True, nogil=True)(f)``;
+    ``options`` are numba's (``nogil``, ``inline``, ...).
     """
     import numba
 
     silence_numba_warnings()
-    return numba.njit(*args, cache=cache and configure(), **kwargs)
+    cache = cache and configure()
+    if func is None:
+        return numba.njit(cache=cache, **options)
+    return numba.njit(func, cache=cache, **options)
