@@ -17,6 +17,10 @@ Format (all SI, body frame FLU)::
     accel_scale = 4.7884e-3              # m/s^2 per LSB
     [effects.linear_drag]                # optional: effects known to act on this vehicle
     d = [0.4, 0.4, 0.1]
+
+The effects and their parameters (sizes, units, signs) are plain data in ``schemas/effects.json``,
+read here to validate ``[effects.*]`` and by :mod:`qlog.effects` to build its catalog, so the
+vehicle needs nothing above the core.
 """
 
 from __future__ import annotations
@@ -30,8 +34,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from qlog.errors import VehicleError
+from qlog.schema import load_schema
+from qlog.units import G0_M_S2
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -79,13 +86,13 @@ class Vehicle:
             cols.append(np.concatenate([[1.0], tau]))
         return np.array(cols).T
 
-    def rotor_force_n(self, rpm: np.ndarray) -> np.ndarray:
+    def rotor_force_n(self, rpm: npt.ArrayLike) -> np.ndarray:
         """Rotor thrust f_i(r) = a r^2 + b r + c in N (thesis 2.7); rpm any shape."""
         a, b, c = self.thrust_curve_rpm
         r = np.asarray(rpm, dtype=float)
         return a * r * r + b * r + c
 
-    def rpm_for_force(self, force_n: np.ndarray) -> np.ndarray:
+    def rpm_for_force(self, force_n: npt.ArrayLike) -> np.ndarray:
         """Inverse thrust curve (thesis 2.72): the non-negative RPM giving each force."""
         a, b, c = self.thrust_curve_rpm
         f = np.asarray(force_n, dtype=float)
@@ -94,7 +101,7 @@ class Vehicle:
         disc = np.maximum(b * b - 4.0 * a * (c - f), 0.0)
         return np.maximum((-b + np.sqrt(disc)) / (2.0 * a), 0.0)
 
-    def wrench(self, rpm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def wrench(self, rpm: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Collective thrust (N,) N and body torque (N, 3) N m from rotor speeds (N, n) RPM."""
         f = self.rotor_force_n(rpm)
         w = f @ self.mixer.T
@@ -103,7 +110,7 @@ class Vehicle:
     @property
     def hover_rpm(self) -> float:
         """RPM at which equal rotors carry the weight."""
-        return float(self.rpm_for_force(self.mass_kg * 9.81 / self.n_rotors))
+        return float(self.rpm_for_force(self.mass_kg * G0_M_S2 / self.n_rotors))
 
     def to_toml(self) -> str:
         """The vehicle as vehicle.toml text (round-trips through :func:`load_vehicle`)."""
@@ -280,7 +287,6 @@ def vehicle_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Vehicl
     effects = data.get("effects", {}) or {}
     if not isinstance(effects, Mapping):
         raise VehicleError(f"{source}: [effects] must be a table of effect tables, found {_found(effects)}")
-    from qlog.effects import validate_effect
     checked = {}
     for ename, params in effects.items():
         if isinstance(params, Mapping):
@@ -296,3 +302,49 @@ def vehicle_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Vehicl
                    thrust_curve_rpm=curve, torque_coefficient_m=ctau, time_constant_s=tc,
                    gyro_scale=scales["gyro_scale"], accel_scale=scales["accel_scale"], effects=checked,
                    source=source)
+
+
+def effect_parameters() -> Mapping[str, Mapping[str, Mapping[str, Any]]]:
+    """The catalog's effects in order: effect -> parameter -> ``size``, ``unit`` and optional
+    ``nonnegative`` / ``positive`` (``schemas/effects.json``; :data:`qlog.effects.EFFECTS` is built on it)."""
+    return load_schema("effects.json")["effects"]
+
+
+def validate_effect(name: str, params: Mapping[str, Any]) -> dict[str, Any]:
+    """Check an effect's parameters against the catalog (:func:`effect_parameters`).
+
+    Returns the parameters as floats (scalars) or lists of floats (vectors).
+
+    Raises
+    ------
+    ValueError
+        Unknown effect or parameter, wrong size, or a value of the wrong sign.
+    """
+    catalog = effect_parameters()
+    spec = catalog.get(name)
+    if spec is None:
+        raise ValueError(f"unknown effect {name!r}; known: {', '.join(catalog)}")
+    if not isinstance(params, Mapping):
+        raise ValueError(f"parameters of {name} must be a table, got {params!r}")
+    unknown = set(params) - set(spec)
+    if unknown:
+        raise ValueError(f"{name} has no parameter {min(unknown)!r}; expected {', '.join(spec)}")
+    out: dict[str, Any] = {}
+    for pname, ps in spec.items():
+        size, unit = int(ps["size"]), str(ps["unit"])
+        if pname not in params:
+            raise ValueError(f"{name} needs parameter {pname!r} ({size} value(s), {unit})")
+        try:
+            a = np.asarray(params[pname], dtype=float).ravel()
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{name}.{pname} must be numeric, got {params[pname]!r}") from e
+        if a.size != size:
+            raise ValueError(f"{name}.{pname} must have {size} value(s) ({unit}), got {a.size}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name}.{pname} must be finite")
+        if ps.get("nonnegative", False) and np.any(a < 0):
+            raise ValueError(f"{name}.{pname} must be >= 0 ({unit}), got {a.tolist()}")
+        if ps.get("positive", False) and np.any(a <= 0):
+            raise ValueError(f"{name}.{pname} must be > 0, got {a.tolist()}")
+        out[pname] = float(a[0]) if size == 1 else a.tolist()
+    return out

@@ -194,3 +194,40 @@ def test_vehicle_path_that_is_not_a_regular_file(tmp_path):
         load_vehicle(big)
     with pytest.raises(VehicleError, match="not a regular file"):
         load_vehicle("/dev/zero")
+
+
+def test_vehicle_checks_effects_without_importing_the_catalog():
+    """The vehicle reads the effects' parameters as data (schemas/effects.json), never qlog.effects."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import qlog
+
+    root = str(Path(qlog.__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    code = ("import sys; from qlog.vehicle import vehicle_from_dict; import tomllib; "
+            f"vehicle_from_dict(tomllib.loads({GOOD + '[effects.linear_drag]' + chr(10) + 'd = [0.4, 0.4, 0.1]'!r})); "
+            "print(sorted(m for m in sys.modules if m.startswith('qlog.effects')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    assert out.stdout.strip() == "[]", out.stderr
+
+
+def test_effect_catalog_is_built_on_the_vehicle_files_parameter_data():
+    from qlog.effects import EFFECTS, ParamSpec
+    from qlog.vehicle import effect_parameters
+
+    data = effect_parameters()
+    assert list(EFFECTS) == list(data)
+    for name, spec in EFFECTS.items():
+        assert spec.params == {p: ParamSpec(**d) for p, d in data[name].items()}
+    assert EFFECTS["linear_drag"].params["d"] == ParamSpec(3, "1/s", nonnegative=True)
+    assert EFFECTS["thrust_scale"].params["scale"] == ParamSpec(1, "1", positive=True)
+
+
+def test_hover_rpm_uses_standard_gravity():
+    from qlog.units import G0_M_S2
+
+    v = vehicle_from_dict(tomllib.loads(GOOD))
+    assert v.rotor_force_n(v.hover_rpm) == pytest.approx(v.mass_kg * G0_M_S2 / v.n_rotors, rel=1e-12)

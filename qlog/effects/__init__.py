@@ -6,7 +6,9 @@ hooks the gap workflow (:mod:`qlog.gap`) uses to fit it: bounds, the value that
 means "no effect", the resolution below which a parameter does not matter, and
 the manoeuvre that reveals it. The physics is written once per family in the
 modules below (loaded lazily through :attr:`EffectSpec.family`) and is the same
-physics the simulator (:mod:`qlog.sim.dynamics`) gives the truth.
+physics the simulator (:mod:`qlog.sim.dynamics`) gives the truth. The parameters
+(sizes, units, signs) are read from ``schemas/effects.json``, the same data a vehicle
+file's ``[effects.*]`` tables are checked with (:func:`qlog.vehicle.validate_effect`).
 Physics (R = R_wb, v world velocity, v_b = R^T v, w body rate):
 
 =============== ================================ ==============================================
@@ -41,7 +43,9 @@ from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any
 
-import numpy as np
+from qlog.vehicle import effect_parameters, validate_effect
+
+__all__ = ["EFFECTS", "EffectSpec", "ParamSpec", "parse_effect_arg", "validate_effect"]
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,11 @@ class ParamSpec:
     unit: str
     nonnegative: bool = False
     positive: bool = False
+
+
+def _params(effect: str) -> dict[str, ParamSpec]:
+    """An effect's parameters from ``schemas/effects.json``, the data the vehicle file is checked with."""
+    return {name: ParamSpec(**spec) for name, spec in effect_parameters()[effect].items()}
 
 
 @dataclass(frozen=True)
@@ -97,86 +106,48 @@ _T, _S, _R = ("translational",), ("specific_force",), ("rotational",)
 EFFECTS: dict[str, EffectSpec] = {
     e.name: e
     for e in (
-        EffectSpec("linear_drag", {"d": ParamSpec(3, "1/s", nonnegative=True)}, _T + _S,
+        EffectSpec("linear_drag", _params("linear_drag"), _T + _S,
                    "body-frame rotor drag proportional to velocity", family="drag",
                    null={"d": 0.0}, bounds={"d": (0.0, 5.0)}, resolution={"d": 0.05},
                    reveal="fly at >= 2 m/s along each body axis (z: climb and descend)"),
-        EffectSpec("quadratic_drag", {"c": ParamSpec(3, "1/m", nonnegative=True)}, _T + _S,
+        EffectSpec("quadratic_drag", _params("quadratic_drag"), _T + _S,
                    "body-frame aerodynamic drag quadratic in velocity", family="drag",
                    null={"c": 0.0}, bounds={"c": (0.0, 5.0)}, resolution={"c": 0.02},
                    reveal="fly faster than 5 m/s, at varying speeds, along each body axis"),
-        EffectSpec("force_bias", {"accel": ParamSpec(3, "m/s^2")}, _T + _S,
+        EffectSpec("force_bias", _params("force_bias"), _T + _S,
                    "constant world-frame acceleration (wind, tether)", family="bias",
                    null={"accel": 0.0}, bounds={"accel": (-20.0, 20.0)}, resolution={"accel": 0.05},
                    reveal="any flight with odometry; z: vary thrust (climbs) to separate it from thrust_scale"),
-        EffectSpec("thrust_scale", {"scale": ParamSpec(1, "1", positive=True)}, _T + _S + _R,
+        EffectSpec("thrust_scale", _params("thrust_scale"), _T + _S + _R,
                    "every rotor force multiplied by scale (mass or thrust-curve error)", family="rotor",
                    null={"scale": 1.0}, bounds={"scale": (0.5, 2.0)}, resolution={"scale": 0.02},
                    reveal="vary thrust (climbs, descents) and command torques"),
-        EffectSpec("motor_lag", {"tau": ParamSpec(1, "s", nonnegative=True)}, _T + _S + _R,
+        EffectSpec("motor_lag", _params("motor_lag"), _T + _S + _R,
                    "rotors follow commands with a first-order lag", family="rotor",
                    null={"tau": None}, bounds={"tau": (0.0, 0.3)}, resolution={"tau": 0.005},
                    reveal="rapid rotor speed changes: yaw steps, aggressive attitude or thrust steps"),
-        EffectSpec("rotor_inertia", {"inertia": ParamSpec(1, "kg m^2", nonnegative=True)}, _R,
+        EffectSpec("rotor_inertia", _params("rotor_inertia"), _R,
                    "rotor angular momentum, thesis (5.3)-(5.5)", family="rotor",
                    null={"inertia": 0.0}, bounds={"inertia": (0.0, 1e-3)}, resolution={"inertia": 5e-6},
                    reveal="yaw steps or other rapid changes of the rotors' net spin"),
-        EffectSpec("inertia_error", {"scale": ParamSpec(3, "1", positive=True)}, _R,
+        EffectSpec("inertia_error", _params("inertia_error"), _R,
                    "true inertia = scale * nominal inertia", family="inertia",
                    null={"scale": 1.0}, bounds={"scale": (0.5, 2.0)}, resolution={"scale": 0.05},
                    reveal="angular accelerations about every axis: attitude and yaw steps"),
-        EffectSpec("torque_bias", {"torque": ParamSpec(3, "N m")}, _R,
+        EffectSpec("torque_bias", _params("torque_bias"), _R,
                    "constant body torque (CG offset, bent motor)", family="bias",
                    null={"torque": 0.0}, bounds={"torque": (-0.5, 0.5)}, resolution={"torque": 0.001},
                    reveal="any flight with gyro and rotor speeds (hover suffices)"),
-        EffectSpec("imu_offset", {"position": ParamSpec(3, "m")}, _S,
+        EffectSpec("imu_offset", _params("imu_offset"), _S,
                    "accelerometer away from the CG", family="imu",
                    null={"position": 0.0}, bounds={"position": (-0.5, 0.5)}, resolution={"position": 0.01},
                    reveal="body rates and angular accelerations about every axis"),
-        EffectSpec("time_offset", {"delay": ParamSpec(1, "s")}, _T,
+        EffectSpec("time_offset", _params("time_offset"), _T,
                    "odometry stamps late relative to the IMU", family="timing",
                    null={"delay": 0.0}, bounds={"delay": (-0.2, 0.2)}, resolution={"delay": 0.005},
                    reveal="rapid thrust changes with odometry: climbs, dashes, stops"),
     )
 }
-
-
-def validate_effect(name: str, params: Mapping[str, Any]) -> dict[str, Any]:
-    """Check an effect's parameters against the catalog.
-
-    Returns the parameters as floats (scalars) or lists of floats (vectors).
-
-    Raises
-    ------
-    ValueError
-        Unknown effect or parameter, wrong size, or a value of the wrong sign.
-    """
-    spec = EFFECTS.get(name)
-    if spec is None:
-        raise ValueError(f"unknown effect {name!r}; known: {', '.join(EFFECTS)}")
-    if not isinstance(params, Mapping):
-        raise ValueError(f"parameters of {name} must be a table, got {params!r}")
-    unknown = set(params) - set(spec.params)
-    if unknown:
-        raise ValueError(f"{name} has no parameter {min(unknown)!r}; expected {', '.join(spec.params)}")
-    out: dict[str, Any] = {}
-    for pname, ps in spec.params.items():
-        if pname not in params:
-            raise ValueError(f"{name} needs parameter {pname!r} ({ps.size} value(s), {ps.unit})")
-        try:
-            a = np.asarray(params[pname], dtype=float).ravel()
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"{name}.{pname} must be numeric, got {params[pname]!r}") from e
-        if a.size != ps.size:
-            raise ValueError(f"{name}.{pname} must have {ps.size} value(s) ({ps.unit}), got {a.size}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name}.{pname} must be finite")
-        if ps.nonnegative and np.any(a < 0):
-            raise ValueError(f"{name}.{pname} must be >= 0 ({ps.unit}), got {a.tolist()}")
-        if ps.positive and np.any(a <= 0):
-            raise ValueError(f"{name}.{pname} must be > 0, got {a.tolist()}")
-        out[pname] = float(a[0]) if ps.size == 1 else a.tolist()
-    return out
 
 
 def parse_effect_arg(text: str) -> tuple[str, dict[str, Any]]:
