@@ -54,6 +54,10 @@ class MissingDataError(QlogError):
     """A pipeline needs a stream or setting the flight does not have."""
 
 
+class AlignmentError(QlogError):
+    """Two flights cannot be put on one clock: no common signal, no overlap, or no clear correlation peak."""
+
+
 class OutputError(QlogError):
     """An output path cannot be written: a file where a folder is needed, a folder where a file is
     needed, no permission, a name too long. Bad usage: the CLI exits 2 and nothing is lost."""
