@@ -194,3 +194,9 @@ def test_real_log_split_into_two_recorders_recovers_an_injected_shift(real):
     t = shifted.streams["odometry_att"].t_s
     assert np.max(np.abs(a.map_time(t) - base.map_time((1 + d) * t + o))) < 0.5e-3
     assert a.drift_ppm == pytest.approx(50.0, abs=10.0)
+
+
+def test_alignment_error_is_a_core_error_type():
+    from qlog import errors
+
+    assert AlignmentError is errors.AlignmentError and issubclass(AlignmentError, errors.QlogError)
