@@ -40,7 +40,7 @@ def with_rotor_speeds(flight: Flight) -> Flight:
     if any(isinstance(s, Motors) and s.rpm is not None for s in flight.streams.values()):
         return flight
     m = flight.get("motors")
-    if not isinstance(m, Motors) or m.command_norm is None or flight.get("imu") is None:
+    if m is None or m.command_norm is None or not flight.has("imu"):
         return flight
     return with_estimated_motors(flight, estimate_rotor_frequencies(flight))
 

@@ -209,7 +209,7 @@ def prepare_channels(flight: Flight, vehicle: Vehicle, tau0_s: float, work_hz: f
     MissingDataError
         No rotor speeds, or neither IMU nor odometry, or too little overlap.
     """
-    motors: Motors | None = flight.motors
+    motors: Motors | None = flight.get("motors")
     if motors is None or motors.rpm is None:
         raise MissingDataError("qlog gap needs rotor speeds (a motors stream with rpm): the model's input")
     if len(motors) < 4:
@@ -217,11 +217,11 @@ def prepare_channels(flight: Flight, vehicle: Vehicle, tau0_s: float, work_hz: f
                                "samples (and >= 10 IMU or odometry samples) to fit")
     if motors.n_rotors != vehicle.n_rotors:
         raise MissingDataError(f"the motors stream has {motors.n_rotors} rotors, the vehicle file {vehicle.n_rotors}")
-    imu: Imu | None = flight.imu
-    od: Odometry | None = flight.odometry
+    imu: Imu | None = flight.get("imu")
+    od: Odometry | None = flight.get("odometry")
     if od is not None and (od.q_wb is None or (od.vel_w_m_s is None and od.pos_w_m is None) or len(od) < 10):
         od = None
-    short = [f"{s.kind} has {len(s)} samples" for s in (flight.imu, flight.odometry) if s is not None and len(s) < 10]
+    short = [f"{s.kind} has {len(s)} samples" for s in (flight.get("imu"), flight.get("odometry")) if s is not None and len(s) < 10]
     if imu is not None and len(imu) < 10:
         imu = None
     if imu is None and od is None:

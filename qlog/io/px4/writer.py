@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from qlog import rotations as rot
-from qlog.flight import Battery, Flight, Imu, Motors, Odometry, Stream, Thrust
+from qlog.flight import Flight, Imu, Odometry, Stream
 from qlog.io.typed import stream_as
 
 MAGIC = b"ULog\x01\x12\x35"
@@ -91,7 +91,7 @@ def _topics(flight: Flight, t0_us: int, fifo_samples: int,
         return t0_us + np.round(s.t_s * 1e6).astype(np.int64)
 
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    imu = stream_as(flight, "imu", Imu)
+    imu = flight.get("imu")
     if imu is not None:
         t = us(imu)
         cols: dict[str, Column] = {"timestamp": t, "accelerometer_timestamp_relative": accel_relative_us}
@@ -130,7 +130,7 @@ def _topics(flight: Flight, t0_us: int, fifo_samples: int,
         if o.rate_b_rad_s is not None:
             cols = {"timestamp": t, "timestamp_sample": t, **_vec_cols("xyz", rot.frd_to_flu(o.rate_b_rad_s))}
             out["vehicle_angular_velocity" + suffix] = (t, _rows("vehicle_angular_velocity", cols, len(t)))
-    m = stream_as(flight, "motors", Motors)
+    m = flight.get("motors")
     if m is not None:
         t = us(m)
         if m.rpm is not None:
@@ -146,12 +146,12 @@ def _topics(flight: Flight, t0_us: int, fifo_samples: int,
             c[:, : m.command_norm.shape[1]] = m.command_norm
             out["actuator_motors"] = (t, _rows("actuator_motors", {"timestamp": t, "timestamp_sample": t,
                                                                    **_vec_cols("control", c)}, len(t)))
-    th = stream_as(flight, "thrust", Thrust)
+    th = flight.get("thrust")
     if th is not None and th.thrust_norm is not None:
         t = us(th)
         cols = {"timestamp": t, "timestamp_sample": t, "xyz[2]": -th.thrust_norm}
         out["vehicle_thrust_setpoint"] = (t, _rows("vehicle_thrust_setpoint", cols, len(t)))
-    b = stream_as(flight, "battery", Battery)
+    b = flight.get("battery")
     if b is not None:
         t = us(b)
         cols = {"timestamp": t, "voltage_v": b.voltage_v if b.voltage_v is not None else 0.0,

@@ -20,7 +20,7 @@ import numpy as np
 
 from qlog import rotations as rot
 from qlog.flight import Flight, Imu, Motors, Odometry, kind_of
-from qlog.io.typed import require_as, stream_as
+from qlog.io.typed import require_as
 from qlog.units import rpm_to_rad_s
 
 DEFAULT_TOPICS = {"imu": "/imu", "odometry": "/odom", "motors": None}
@@ -36,12 +36,12 @@ def _topics(flight: Flight, topics: Mapping[str, str | None] | None) -> dict[str
     """Stream name -> topic for the streams to write (kinds imu, odometry, motors, plus "pose")."""
     out = dict(DEFAULT_TOPICS)
     out.update(topics or {})
-    m = stream_as(flight, "motors", Motors)
+    m = flight.get("motors")
     if out.get("motors") is None and m is not None:
         out["motors"] = "/command/motor_speed" if m.attrs.get("rpm_source") == "commanded" else "/motor_speed"
     def writable(name: str) -> bool:
         if name == "pose":
-            return "odometry" in flight.streams
+            return flight.has("odometry")
         return name in flight.streams and kind_of(name) in ("imu", "odometry", "motors")
 
     return {name: topic for name, topic in out.items() if topic and writable(name)}
