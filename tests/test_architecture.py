@@ -28,3 +28,11 @@ def test_ruff_is_clean() -> None:
     r = subprocess.run([_tool("ruff"), "check", "--no-cache", "qlog", "tests", "benchmarks"], cwd=ROOT,
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
+
+
+def test_mypy_is_clean() -> None:
+    """mypy with the project's [tool.mypy] (check_untyped_defs; untyped third-party packages named one by one)."""
+    r = subprocess.run([_tool("mypy"), "--cache-dir", str(ROOT / ".mypy_cache")], cwd=ROOT, capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-2000:]
+    assert "Success: no issues found" in r.stdout

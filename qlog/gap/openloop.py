@@ -84,14 +84,16 @@ def open_loop_drift(model: GapModel, effects: Mapping[str, Mapping[str, Any]], t
     c = np.asarray(e["quadratic_drag"]["c"], dtype=float) if "quadratic_drag" in e else None
     fb = np.asarray(e["force_bias"]["accel"], dtype=float) if "force_bias" in e else np.zeros(3)
     rate_f = lowpass(p.rate_w, p.sos["rotational"]) if "rotational" in p.sos else p.rate_w
-    has_odo = p.odometry is not None
-    if has_odo:
+    od = p.odometry
+    has_odo = od is not None
+    pos_m: np.ndarray | None = None
+    if od is not None:
         q_m, v_m = p.odometry_at(p.t_w)
-        od = p.odometry
-        pos_m = np.column_stack([np.interp(p.t_w, od.t_s, od.pos_w_m[:, j]) for j in range(3)]) \
-            if od.pos_w_m is not None else None
-    else:
-        q_m, v_m, pos_m = None, None, None
+        if od.pos_w_m is not None:
+            pos_m = np.column_stack([np.interp(p.t_w, od.t_s, od.pos_w_m[:, j]) for j in range(3)])
+    else:  # never read: without odometry the drift starts from level attitude at rest
+        q_m = np.tile([1.0, 0.0, 0.0, 0.0], (p.t_w.size, 1))
+        v_m = np.zeros((p.t_w.size, 3))
 
     def alpha(k: np.ndarray, w: np.ndarray) -> np.ndarray:
         m = torque[k] + tb - np.cross(w, w @ inertia.T)

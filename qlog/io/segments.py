@@ -137,7 +137,10 @@ def _motor_signal(flight: Flight) -> tuple[np.ndarray, np.ndarray, str] | None:
     m, th = flight.get("motors"), flight.get("thrust")
     if m is not None:
         rpm = m.rpm is not None
-        x = np.mean(m.rpm if rpm else m.command_norm, axis=1)
+        sig = m.rpm if m.rpm is not None else m.command_norm
+        if sig is None:
+            return None
+        x = np.mean(sig, axis=1)
         t, what, normalised = m.t_s, "motors (mean RPM)" if rpm else "motors (mean command)", not rpm
     elif th is not None and th.thrust_norm is not None:
         t, x, what, normalised = th.t_s, th.thrust_norm, "thrust", True

@@ -208,9 +208,9 @@ def _log_thrust(rec: Recording, flight: Flight, vehicle: Vehicle | None, path: s
         idx = decimate_index(motors.t_s, rate_hz)
         t_s, thrust_n = motors.t_s[idx], thrust_torque(vehicle, motors.rpm[idx])[0]
         scale = hover_length_m / (vehicle.mass_kg * G0_M_S2)
-    elif thrust is not None:
+    elif thrust is not None and (values := thrust.thrust_n if thrust.thrust_n is not None
+                                 else thrust.thrust_norm) is not None:
         idx = decimate_index(thrust.t_s, rate_hz)
-        values = thrust.thrust_n if thrust.thrust_n is not None else thrust.thrust_norm
         t_s, thrust_n = thrust.t_s[idx], values[idx]
         scale = hover_length_m / max(float(np.median(np.abs(values))), 1e-9)
     else:
