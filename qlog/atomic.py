@@ -159,3 +159,15 @@ def write_files_atomic(folder: str | os.PathLike, files: dict[str, str | bytes])
                 Path(tmp).unlink(missing_ok=True)
             raise
     return [dest for _, dest in staged]
+
+
+def save_figure(fig: Any, path: str | os.PathLike, dpi: float | None = None) -> Path:
+    """Render a matplotlib ``Figure`` to PNG and write it to ``path`` atomically (mode as the umask gives).
+
+    Takes the figure duck-typed (anything with ``savefig``), so this core module imports no matplotlib.
+    """
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", **({} if dpi is None else {"dpi": dpi}))
+    return write_bytes_atomic(path, buf.getbuffer())

@@ -7,13 +7,12 @@ gap_ladder.png     held-out gap of each rung of the ladder, per channel
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from qlog.atomic import save_figure
 from qlog.gap.workflow import GapAnalysis
 
 if TYPE_CHECKING:
@@ -28,15 +27,7 @@ def _save(fig: Figure, path: Path, dpi: int = 100) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=dpi, format="png")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return save_figure(fig, path, dpi=dpi)
 
 
 def write_gap_pngs(out_dir: str | Path, analysis: GapAnalysis) -> list[Path]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -10,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from qlog.atomic import write_bytes_atomic
+from qlog.atomic import save_figure
 from qlog.signal.harmonics import HarmonicLines
 from qlog.signal.spectrum import to_db
 from qlog.vibration.spectrogram import SpectrogramResult
@@ -154,6 +153,4 @@ def _pretty(unit: str) -> str:
 
 
 def _save(fig: Figure, path: Path) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return write_bytes_atomic(path, buf.getbuffer())
+    return save_figure(fig, path)
