@@ -82,8 +82,8 @@ def cold_compile_s(formula: str) -> float:
 
 
 def build_c(work: Path, formula: str) -> Path:
+    from qlog.export.notch import NotchSettings
     from qlog.export.notch_c import export_notch_c
-    from qlog.export.notch_params import NotchSettings
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         sys.exit("no C compiler (cc / gcc) on PATH: the C baseline cannot be built")

@@ -11,7 +11,7 @@ import numpy as np
 from qlog.atomic import output_errors
 from qlog.errors import MissingDataError
 from qlog.export import exporter
-from qlog.export.notch_params import NotchSettings
+from qlog.export.notch import NotchSettings
 from qlog.flight import Flight, Imu, Motors
 from qlog.vibration.notch_eval import NotchSignals, notch_analysis
 from qlog.vibration.notch_result import NotchExport, NotchReport
@@ -82,7 +82,7 @@ def spectrogram(flight: Flight, axes: Sequence[str] | None = None, harmonics: in
 
 
 def notch_settings(report: NotchReport, source: str = "") -> NotchSettings:
-    """Firmware-independent :class:`~qlog.export.notch_params.NotchSettings` of a notch report.
+    """Firmware-independent :class:`~qlog.export.notch.NotchSettings` of a notch report.
 
     With ``optimize`` results present, the chosen Q and harmonic count are used.
     """

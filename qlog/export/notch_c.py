@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from qlog._version import __version__
-from qlog.export.notch_params import NotchSettings, as_settings, write_atomic
+from qlog.export.notch import NotchSettings, as_settings, write_atomic
 from qlog.signal.fasttrig import PI_F32, SIN_APPROX_COEFFS, SIN_APPROX_INPUT_LIMIT
 
 NAME = "notch_c"

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from qlog.export import exporter
+from qlog.export.notch import NotchSettings
 from qlog.export.notch_c import export_notch_c
-from qlog.export.notch_params import NotchSettings
 from qlog.signal.fasttrig import SIN_APPROX_COEFFS, cos_approx_f32, sin_approx_f32, tan_approx_f32
 from qlog.signal.notch import design_notch
 from qlog.signal.notch_kernel import notch_cascade, rpm_to_notch_freqs

@@ -1,4 +1,4 @@
-"""qlog.export.notch_params: PX4 / ArduPilot / Betaflight / JSON notch exports in each firmware's terms.
+"""qlog.export.notch: PX4 / ArduPilot / Betaflight / JSON notch exports in each firmware's terms.
 
 Ranges below are typed in from the firmware documentation (PX4 imu_gyro_parameters.yaml, ArduPilot
 HarmonicNotchFilter.cpp @Range, Betaflight 4.5 CLI reference), not taken from the module.
@@ -15,7 +15,7 @@ import pytest
 
 from qlog.errors import OutputError
 from qlog.export import exporter
-from qlog.export.notch_params import NotchSettings, export_notch, notch_document
+from qlog.export.notch import NotchSettings, export_notch, notch_document
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -243,9 +243,7 @@ def test_bad_settings_and_targets(tmp_path):
         _settings(harmonic_weights=(1.0, 1.0))
 
 
-def test_the_firmware_exporters_and_the_old_module_name_are_one_implementation():
+def test_the_firmware_exporters_are_one_implementation():
     import qlog.export.notch as notch
-    import qlog.export.notch_params as old
     from qlog.export import exporter
     assert all(exporter(name) is notch for name in ("px4", "ardupilot", "betaflight", "notch_json"))
-    assert all(getattr(old, name) is getattr(notch, name) for name in old.__all__)
