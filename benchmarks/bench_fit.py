@@ -22,7 +22,7 @@ number of BLAS threads (``--blas-threads``, default 1: on this shared 2-core
 machine OpenBLAS threads spin-wait and a busy neighbour makes two threads 10x
 slower than one; 0 keeps the library default). Run::
 
-    /work/venv/bin/python benchmarks/bench_fit.py [--samples 1000000] [--repeat 3] [--blas-threads 1]
+    python benchmarks/bench_fit.py [--samples 1000000] [--repeat 3] [--blas-threads 1]
 """
 
 from __future__ import annotations

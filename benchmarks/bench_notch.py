@@ -17,7 +17,7 @@ sample with the fast polynomial trig:
 Prints both times, the ratio and the largest output difference, for the targets qlog <= 2x C
 and <= 3 s.
 
-    /work/venv/bin/python benchmarks/bench_notch.py [--minutes 10] [--formula px4|betaflight] [--repeat 3]
+    python benchmarks/bench_notch.py [--minutes 10] [--formula px4|betaflight] [--repeat 3]
 """
 
 from __future__ import annotations

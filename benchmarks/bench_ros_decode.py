@@ -11,7 +11,7 @@ mcap package's writer) and as a ROS 2 bag (sqlite3 storage, written with rosbags
 Asserts the values are identical, prints both times and the ratio, and qlog's peak traced memory
 (tracemalloc, a separate run) against the output arrays and the file size.
 
-    /work/venv/bin/python benchmarks/bench_ros_decode.py [--n 1000000] [--keep DIR]
+    python benchmarks/bench_ros_decode.py [--n 1000000] [--keep DIR]
 """
 
 from __future__ import annotations

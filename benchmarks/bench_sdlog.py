@@ -2,7 +2,7 @@
 
 Run::
 
-    /work/venv/bin/python benchmarks/bench_sdlog.py [--mb 200] [--repeat 3] [--baseline-mb 32] [--motor-every 1]
+    python benchmarks/bench_sdlog.py [--mb 200] [--repeat 3] [--baseline-mb 32] [--motor-every 1]
 
 Writes a synthetic log of at least ``--mb`` MB (IMU and commanded RPM at 2 kHz,
 packed little-endian) into a temporary folder that is deleted afterwards. Each
