@@ -33,6 +33,7 @@ from qlog.io.blackbox import repair as br
 from qlog.io.blackbox.streams import Columns, debug_mode_name, series
 from qlog.io.px4.topics import Series
 from qlog.io.report import ImportReport, StreamReport, finish_report
+from qlog.io.sniff import head_bytes
 
 NAME = "blackbox"
 IMPORTER_VERSION = f"{__version__}+blackbox1"
@@ -69,11 +70,7 @@ class Log:
 
 def detect(path: Path) -> bool:
     """A file whose first 64 KiB hold a blackbox log header line."""
-    p = Path(path)
-    if not p.is_file():
-        return False
-    with open(p, "rb") as fh:
-        return bh.MAGIC in fh.read(DETECT_BYTES)
+    return bh.MAGIC in head_bytes(path, DETECT_BYTES)
 
 
 def read(path: Path, options: ImportOptions) -> Flight:

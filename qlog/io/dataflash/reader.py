@@ -33,6 +33,7 @@ from qlog.io.dataflash import repair as dfr
 from qlog.io.dataflash import streams as dfs
 from qlog.io.report import ImportReport, StreamReport, finish_report
 from qlog.io.segments import with_segments
+from qlog.io.sniff import head_bytes
 
 NAME = "dataflash"
 IMPORTER_VERSION = f"{__version__}+dataflash1"
@@ -44,11 +45,7 @@ FMT_LEN = 89
 
 def detect(path: Path) -> bool:
     """A file starting with a DataFlash FMT message (0xA3 0x95 0x80, length 89)."""
-    p = Path(path)
-    if not p.is_file():
-        return False
-    with open(p, "rb") as fh:
-        head = fh.read(5)
+    head = head_bytes(path, 5)
     return len(head) == 5 and head[:3] == HEAD + bytes([FMT_TYPE]) and head[4] == FMT_LEN
 
 

@@ -30,6 +30,7 @@ from qlog.io.px4 import state as px4_state
 from qlog.io.px4 import topics as px4
 from qlog.io.report import ImportReport, StreamReport, finish_report
 from qlog.io.segments import with_segments
+from qlog.io.sniff import head_bytes
 
 NAME = "ulog"
 MAGIC = ulog_frame.MAGIC
@@ -41,11 +42,7 @@ _MAX_LISTED = 20
 
 def detect(path: Path) -> bool:
     """A file starting with the ULog magic bytes."""
-    p = Path(path)
-    if not p.is_file():
-        return False
-    with open(p, "rb") as fh:
-        return fh.read(len(MAGIC)) == MAGIC
+    return head_bytes(path, len(MAGIC)) == MAGIC
 
 
 def read(path: Path, options: ImportOptions) -> Flight:

@@ -52,6 +52,7 @@ from qlog.io.ros.mcap_records import (
 )
 from qlog.io.ros.mcap_summary import check_declared, summary_counts
 from qlog.io.ros.msgs import typestore_for
+from qlog.io.sniff import head_bytes
 
 NAME = "mcap"
 _BATCH = 20_000
@@ -59,11 +60,7 @@ _BATCH = 20_000
 
 def detect(path: Path) -> bool:
     """A file starting with the MCAP magic."""
-    p = Path(path)
-    if not p.is_file():
-        return False
-    with open(p, "rb") as f:
-        return f.read(8) == MAGIC
+    return head_bytes(path, len(MAGIC)) == MAGIC
 
 
 def read(path: Path, options: ImportOptions) -> Flight:

@@ -33,6 +33,7 @@ from qlog.io.report import ImportReport
 from qlog.io.ros.cdr import RawBatch
 from qlog.io.ros.importer import TopicLog
 from qlog.io.ros.msgs import typestore_for
+from qlog.io.sniff import head_bytes
 
 NAME = "rosbag1"
 MAGIC = b"#ROSBAG V2.0\n"
@@ -47,11 +48,7 @@ MAX_CHUNK_BYTES = 1 << 32
 
 def detect(path: Path) -> bool:
     """A file starting with the ROS 1 bag v2.0 magic line."""
-    p = Path(path)
-    if not p.is_file():
-        return False
-    with open(p, "rb") as f:
-        return f.read(len(MAGIC)) == MAGIC
+    return head_bytes(path, len(MAGIC)) == MAGIC
 
 
 def read(path: Path, options: ImportOptions) -> Flight:
